@@ -1,0 +1,85 @@
+"""Dataclass configurations loaded from YAML or dicts, with errors that name the bad field."""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+
+from radar_lidar_loc.errors import BadInputError
+
+T = TypeVar("T")
+
+
+def _coerce(name: str, value: Any, ftype: Any) -> Any:
+    """Convert a YAML value to the field's declared type, or raise naming the field."""
+    origin = typing.get_origin(ftype)
+    if dataclasses.is_dataclass(ftype) and isinstance(value, dict):
+        return load_config(ftype, value, prefix=f"{name}.")
+    if ftype is bool:
+        if isinstance(value, bool):
+            return value
+        raise BadInputError(f"parameter '{name}' must be true or false, got {value!r}")
+    if ftype in (int, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise BadInputError(f"parameter '{name}' must be a number, got {value!r}")
+        if ftype is int and float(value) != int(value):
+            raise BadInputError(f"parameter '{name}' must be an integer, got {value!r}")
+        return ftype(value)
+    if ftype is str:
+        if not isinstance(value, str):
+            raise BadInputError(f"parameter '{name}' must be a string, got {value!r}")
+        return value
+    if origin in (list, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise BadInputError(f"parameter '{name}' must be a list, got {value!r}")
+        args = typing.get_args(ftype)
+        inner = args[0] if args else Any
+        items = [_coerce(f"{name}[{i}]", v, inner) if inner is not Any else v for i, v in enumerate(value)]
+        return tuple(items) if origin is tuple else items
+    return value
+
+
+def load_config(cls: type[T], source: str | Path | dict | None = None, prefix: str = "") -> T:
+    """Build dataclass `cls` from defaults overridden by a YAML file path or a dict.
+
+    Unknown keys and values of the wrong type raise `BadInputError` naming the parameter. The
+    dataclass's own `__post_init__` may validate ranges further.
+    """
+    if source is None:
+        data: dict = {}
+    elif isinstance(source, dict):
+        data = source
+    else:
+        path = Path(source)
+        if not path.is_file():
+            raise BadInputError(f"config file {path} does not exist: pass an existing YAML file")
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise BadInputError(f"config file {path} is not valid YAML: {exc}") from exc
+        if not isinstance(data, dict):
+            raise BadInputError(f"config file {path} must hold a mapping of parameters")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in data.items():
+        if key not in fields:
+            raise BadInputError(
+                f"unknown parameter '{prefix}{key}' for {cls.__name__}; known: {', '.join(sorted(fields))}"
+            )
+        kwargs[key] = _coerce(prefix + key, value, hints[key])
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, BadInputError):
+            raise
+        raise BadInputError(f"invalid {cls.__name__} configuration: {exc}") from exc
+
+
+def config_to_dict(cfg: Any) -> dict:
+    """The dataclass as a plain dict (for writing next to results)."""
+    return dataclasses.asdict(cfg)

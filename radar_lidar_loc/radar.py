@@ -1,0 +1,334 @@
+"""Polar radar scans (Navtech / Oxford layout) and the images made from them.
+
+Frames: a scan lives in the `radar` frame (REP-103: x forward, y left). The Oxford dataset stores
+azimuths as encoder values that grow CLOCKWISE seen from above; `PolarScan.azimuths_rad` gives
+them in REP-103 (counter-clockwise), `PolarScan.azimuths_cw_rad` as stored.
+
+Oxford layout, one row per azimuth: int64 little-endian timestamp (µs), uint16 encoder value, one
+valid byte (255), then the range bins as uint8 (power / 255).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from radar_lidar_loc.errors import BadInputError
+
+OXFORD_META_COLUMNS = 11
+LAYOUTS = ("oxford", "azimuth_rows", "mulran")
+
+
+@dataclass(frozen=True)
+class RadarParams:
+    """Sensor parameters (defaults: Navtech CTS350-X as in Oxford Radar RobotCar)."""
+
+    azimuths: int = 400
+    range_bins: int = 3768
+    range_resolution_m: float = 0.0432
+    encoder_size: int = 5600
+    rotation_hz: float = 4.0
+
+    def __post_init__(self) -> None:
+        if self.azimuths <= 1 or self.range_bins <= 0:
+            raise BadInputError(f"radar params need azimuths > 1 and range_bins > 0, got {self}")
+        if self.range_resolution_m <= 0 or self.rotation_hz <= 0 or self.encoder_size <= 0:
+            raise BadInputError(f"radar params must be positive, got {self}")
+
+
+@dataclass
+class PolarScan:
+    """One radar sweep: azimuths x range bins.
+
+    Attributes:
+        intensities: (A, B) float32 in [0, 1] (uint8 power / 255).
+        timestamps_us: (A,) int64 time of each azimuth, microseconds (UNIX or bag clock).
+        encoder_values: (A,) uint16; clockwise angle = value * 2*pi / encoder_size.
+        range_resolution_m: metres per range bin; bin k covers [k, k+1) * resolution.
+        encoder_size: encoder counts per revolution.
+        valid: (A,) uint8 flag per azimuth (255 = valid).
+    """
+
+    intensities: np.ndarray
+    timestamps_us: np.ndarray
+    encoder_values: np.ndarray
+    range_resolution_m: float = 0.0432
+    encoder_size: int = 5600
+    valid: np.ndarray | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        self.intensities = np.asarray(self.intensities, dtype=np.float32)
+        self.timestamps_us = np.asarray(self.timestamps_us, dtype=np.int64)
+        self.encoder_values = np.asarray(self.encoder_values, dtype=np.uint16)
+        if self.valid is None:
+            self.valid = np.full(len(self.timestamps_us), 255, dtype=np.uint8)
+        self.valid = np.asarray(self.valid, dtype=np.uint8)
+        if self.intensities.ndim != 2 or min(self.intensities.shape) == 0:
+            raise BadInputError(f"radar intensities must be a non-empty 2D array, got shape {self.intensities.shape}")
+        a = self.intensities.shape[0]
+        for name in ("timestamps_us", "encoder_values", "valid"):
+            if getattr(self, name).shape != (a,):
+                raise BadInputError(f"radar {name} must have one entry per azimuth ({a}), got {getattr(self, name).shape}")
+        if self.range_resolution_m <= 0:
+            raise BadInputError(f"range_resolution_m must be positive, got {self.range_resolution_m}")
+
+    # ------------------------------------------------------------------ angles and time
+    @property
+    def azimuths_cw_rad(self) -> np.ndarray:
+        """(A,) angle of each azimuth, clockwise from forward seen from above (Oxford), radians."""
+        return self.encoder_values.astype(np.float64) * (2.0 * np.pi / self.encoder_size)
+
+    @property
+    def azimuths_rad(self) -> np.ndarray:
+        """(A,) REP-103 azimuth (counter-clockwise from forward), radians: `-azimuths_cw_rad`."""
+        return -self.azimuths_cw_rad
+
+    @property
+    def stamp_us(self) -> int:
+        """Timestamp of the scan's middle azimuth (µs): the scan's reference time."""
+        return int(self.timestamps_us[len(self.timestamps_us) // 2])
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.intensities.shape  # type: ignore[return-value]
+
+    # ------------------------------------------------------------------ readers
+    @staticmethod
+    def from_oxford_array(raw: np.ndarray, range_resolution_m: float = 0.0432, encoder_size: int = 5600) -> PolarScan:
+        """Parse an Oxford-layout uint8 array (A, 11 + B) into a scan."""
+        raw = np.asarray(raw)
+        if raw.dtype != np.uint8 or raw.ndim != 2:
+            raise BadInputError(f"Oxford radar data must be a 2D uint8 image, got {raw.dtype} with shape {raw.shape}")
+        if raw.shape[1] <= OXFORD_META_COLUMNS or raw.shape[0] < 2:
+            raise BadInputError(
+                f"Oxford radar image must have >= 2 rows and more than {OXFORD_META_COLUMNS} columns "
+                f"(8 timestamp + 2 encoder + 1 valid + bins), got {raw.shape}"
+            )
+        raw = np.ascontiguousarray(raw)
+        stamps = raw[:, 0:8].copy().view("<i8").reshape(-1).astype(np.int64)
+        encoders = raw[:, 8:10].copy().view("<u2").reshape(-1).astype(np.uint16)
+        valid = raw[:, 10].copy()
+        if np.any(encoders >= encoder_size):
+            bad = int(encoders.max())
+            raise BadInputError(
+                f"radar encoder value {bad} >= encoder size {encoder_size}: not an Oxford-layout scan "
+                "(check the radar.layout parameter)"
+            )
+        if np.any(np.diff(stamps) < 0):
+            raise BadInputError("radar azimuth timestamps go backwards within the scan: corrupt or not Oxford layout")
+        return PolarScan(raw[:, OXFORD_META_COLUMNS:].astype(np.float32) / 255.0, stamps, encoders,
+                         range_resolution_m, encoder_size, valid)
+
+    @staticmethod
+    def from_oxford_png(path: str | Path, range_resolution_m: float = 0.0432, encoder_size: int = 5600) -> PolarScan:
+        """Read an Oxford Radar RobotCar polar PNG (see module docstring)."""
+        path = Path(path)
+        if not path.is_file():
+            raise BadInputError(f"radar PNG {path} does not exist")
+        data = np.fromfile(path, dtype=np.uint8)
+        try:
+            return decode_png(data.tobytes(), "oxford", RadarParams(range_resolution_m=range_resolution_m,
+                                                                   encoder_size=encoder_size), 0)
+        except BadInputError as exc:
+            raise BadInputError(f"{path}: {exc}") from exc
+
+    @staticmethod
+    def from_azimuth_rows(raw: np.ndarray, stamp_us: int, params: RadarParams = RadarParams()) -> PolarScan:
+        """Plain (A, B) uint8 azimuth rows with no metadata.
+
+        Azimuths are assumed evenly spaced clockwise starting at 0, swept in `1 / rotation_hz`
+        seconds with `stamp_us` the middle azimuth's time.
+        """
+        raw = np.asarray(raw)
+        if raw.dtype != np.uint8 or raw.ndim != 2 or min(raw.shape) == 0:
+            raise BadInputError(f"azimuth-rows radar data must be a non-empty 2D uint8 array, got {raw.dtype} {raw.shape}")
+        a = raw.shape[0]
+        encoders = np.round(np.arange(a) * params.encoder_size / a).astype(np.uint16)
+        period_us = 1e6 / params.rotation_hz
+        stamps = stamp_us + np.round((np.arange(a) - a // 2) * period_us / a).astype(np.int64)
+        return PolarScan(raw.astype(np.float32) / 255.0, stamps, encoders, params.range_resolution_m, params.encoder_size)
+
+    @staticmethod
+    def from_mulran(raw: np.ndarray, stamp_us: int, params: RadarParams = RadarParams(range_resolution_m=0.0595238)) -> PolarScan:
+        """MulRan's transposed polar image: (B range rows, A azimuth columns), uint8."""
+        raw = np.asarray(raw)
+        if raw.dtype != np.uint8 or raw.ndim != 2:
+            raise BadInputError(f"MulRan radar data must be a 2D uint8 array, got {raw.dtype} {raw.shape}")
+        return PolarScan.from_azimuth_rows(np.ascontiguousarray(raw.T), stamp_us, params)
+
+    # ------------------------------------------------------------------ writers
+    def to_oxford_array(self) -> np.ndarray:
+        """Oxford-layout uint8 array (A, 11 + B); bit-exact inverse of `from_oxford_array`."""
+        a, b = self.intensities.shape
+        out = np.empty((a, OXFORD_META_COLUMNS + b), dtype=np.uint8)
+        out[:, 0:8] = self.timestamps_us.astype("<i8").view(np.uint8).reshape(a, 8)
+        out[:, 8:10] = self.encoder_values.astype("<u2").view(np.uint8).reshape(a, 2)
+        out[:, 10] = self.valid
+        out[:, OXFORD_META_COLUMNS:] = np.clip(np.rint(self.intensities * 255.0), 0, 255).astype(np.uint8)
+        return out
+
+    def to_oxford_png(self, path: str | Path) -> None:
+        """Write the scan as an Oxford-layout 8-bit grey PNG (lossless)."""
+        ok, buf = cv2.imencode(".png", self.to_oxford_array())
+        if not ok:
+            raise BadInputError(f"could not encode radar scan as PNG for {path}")
+        Path(path).write_bytes(buf.tobytes())
+
+    # ------------------------------------------------------------------ images
+    def to_cartesian(self, resolution_m: float, width_px: int) -> np.ndarray:
+        """Cartesian BEV image (W, W) float32 in the radar frame.
+
+        Row 0 = forward (+x), column 0 = left (+y), the sensor at the centre; sampled exactly as
+        the Oxford SDK's `radar_polar_to_cartesian` with crossover interpolation (bilinear,
+        wrap-around across 0/360 degrees). Pixels beyond the last range bin are 0.
+        """
+        if resolution_m <= 0 or width_px <= 0:
+            raise BadInputError(f"to_cartesian needs resolution_m > 0 and width_px > 0, got {resolution_m}, {width_px}")
+        az = self.azimuths_cw_rad
+        map_u, map_v = _cartesian_maps(float(resolution_m), int(width_px), float(self.range_resolution_m),
+                                       float(az[0]), float(az[1] - az[0]))
+        padded = np.concatenate([self.intensities[-1:], self.intensities, self.intensities[:1]], axis=0)
+        return cv2.remap(padded, map_u, map_v, cv2.INTER_LINEAR)
+
+    def motion_compensated(self, vx: float, vy: float, yaw_rate: float) -> PolarScan:
+        """The scan as if every azimuth had been measured at the reference time `stamp_us`.
+
+        Args:
+            vx, vy: radar velocity during the sweep in the radar frame (m/s, REP-103).
+            yaw_rate: counter-clockwise rotation rate (rad/s).
+
+        Assumes constant velocity over the sweep. Each output cell (azimuth row i, range bin k) is
+        the point at that range and azimuth in the radar frame at the reference time; it is found
+        in the sensor frame of the azimuth that saw it (one fixed-point step, exact to second
+        order for the small motion of one sweep) and sampled bilinearly. All timestamps of the
+        result equal `stamp_us`.
+        """
+        a, b = self.intensities.shape
+        t_rel = (self.timestamps_us - self.stamp_us).astype(np.float64) * 1e-6  # s, per azimuth
+        az_cw = self.azimuths_cw_rad
+        ranges = (np.arange(b) + 0.5) * self.range_resolution_m
+        # Point in the reference frame (REP-103: azimuth = -clockwise angle).
+        ang = -az_cw[:, None]
+        px = ranges[None, :] * np.cos(ang)
+        py = ranges[None, :] * np.sin(ang)
+        row_f = np.broadcast_to(np.arange(a, dtype=np.float64)[:, None], (a, b))
+        step = az_cw[1] - az_cw[0]
+        for _ in range(2):
+            # Time at which the sensor looked towards this point, from the current row estimate.
+            t = np.interp(row_f, np.arange(a), t_rel)
+            dth = yaw_rate * t
+            # Sensor pose at t relative to reference: (vx t, vy t, dth); bring the point into it.
+            qx, qy = px - vx * t, py - vy * t
+            c, s = np.cos(-dth), np.sin(-dth)
+            sx, sy = c * qx - s * qy, s * qx + c * qy
+            src_cw = np.mod(-np.arctan2(sy, sx), 2.0 * np.pi)
+            row_f = np.mod(src_cw - az_cw[0], 2.0 * np.pi) / step
+        src_r = np.hypot(sx, sy)
+        map_u = ((src_r - self.range_resolution_m / 2.0) / self.range_resolution_m).astype(np.float32)
+        map_v = (row_f + 1.0).astype(np.float32)
+        padded = np.concatenate([self.intensities[-1:], self.intensities, self.intensities[:1]], axis=0)
+        out = cv2.remap(padded, map_u, map_v, cv2.INTER_LINEAR)
+        return PolarScan(out, np.full(a, self.stamp_us, dtype=np.int64), self.encoder_values.copy(),
+                         self.range_resolution_m, self.encoder_size, self.valid.copy())
+
+    def to_ring_sector(self, rings: int = 40, sectors: int = 120, max_range_m: float = 80.0) -> np.ndarray:
+        """Polar image for place recognition: (rings, sectors) float32, mean intensity per cell.
+
+        Ring i covers range [i, i+1) * max_range_m / rings; sector j covers the clockwise angle
+        [j, j+1) * 2*pi / sectors from forward (see docs/internal-api.md).
+        """
+        if rings <= 0 or sectors <= 0 or max_range_m <= 0:
+            raise BadInputError(f"to_ring_sector needs positive rings, sectors, max_range_m; got {rings}, {sectors}, {max_range_m}")
+        a, b = self.intensities.shape
+        n_bins = min(b, int(round(max_range_m / self.range_resolution_m)))
+        ring_of_bin = np.minimum((np.arange(n_bins) * rings) // n_bins, rings - 1)
+        per_ring = np.zeros((a, rings), dtype=np.float64)
+        np.add.at(per_ring.T, ring_of_bin, self.intensities[:, :n_bins].T)
+        per_ring /= np.bincount(ring_of_bin, minlength=rings)[None, :]
+        sector_of_row = (np.floor(self.azimuths_cw_rad / (2.0 * np.pi) * sectors).astype(np.int64)) % sectors
+        out = np.zeros((sectors, rings), dtype=np.float64)
+        np.add.at(out, sector_of_row, per_ring)
+        counts = np.bincount(sector_of_row, minlength=sectors).astype(np.float64)
+        filled = counts > 0
+        out[filled] /= counts[filled, None]
+        if not filled.all():
+            # Fewer azimuths than sectors: fill empty sectors from their circular neighbours.
+            idx = np.arange(sectors)
+            src = idx[filled]
+            for j in idx[~filled]:
+                out[j] = out[src[np.argmin(np.abs(((src - j) + sectors / 2) % sectors - sectors / 2))]]
+        return out.T.astype(np.float32)
+
+
+@functools.lru_cache(maxsize=16)
+def _cartesian_maps(res: float, width: int, range_res: float, az0: float, az_step: float) -> tuple[np.ndarray, np.ndarray]:
+    """cv2.remap maps for `to_cartesian`, cached per (resolution, width, bin size, azimuth grid).
+
+    Grid as the Oxford SDK: coordinates symmetric about the centre; the angle is measured from
+    forward towards the right; range index (r - res/2) / res; azimuth index (angle - az0) / step,
+    plus 1 for the wrap-around row padded on top.
+    """
+    half = (width / 2.0 - 0.5) * res if width % 2 == 0 else (width // 2) * res
+    coords = np.linspace(-half, half, width)
+    right, fwd = np.meshgrid(coords, -coords)  # right: columns, fwd: rows (row 0 = forward)
+    rng = np.sqrt(right * right + fwd * fwd)
+    ang = np.arctan2(right, fwd)
+    ang = ang + (ang < 0) * 2.0 * np.pi
+    map_u = ((rng - range_res / 2.0) / range_res).astype(np.float32)
+    map_v = ((ang - az0) / az_step + 1.0).astype(np.float32)
+    map_u.setflags(write=False)
+    map_v.setflags(write=False)
+    return map_u, map_v
+
+
+def _check_layout(layout: str) -> None:
+    if layout not in LAYOUTS:
+        raise BadInputError(f"radar layout '{layout}' is unknown: use one of {', '.join(LAYOUTS)}")
+
+
+def _scan_from_array(raw: np.ndarray, layout: str, params: RadarParams, stamp_us: int) -> PolarScan:
+    """Interpret a decoded 2D uint8 array in the given layout."""
+    if layout == "oxford":
+        return PolarScan.from_oxford_array(raw, params.range_resolution_m, params.encoder_size)
+    if layout == "azimuth_rows":
+        return PolarScan.from_azimuth_rows(raw, stamp_us, params)
+    return PolarScan.from_mulran(raw, stamp_us, params)
+
+
+def decode_image(encoding: str, height: int, width: int, step: int, data: bytes, layout: str,
+                 params: RadarParams = RadarParams(), stamp_us: int = 0) -> PolarScan:
+    """Turn `sensor_msgs/Image` fields into a scan, validating each field.
+
+    `stamp_us` (the message's header stamp) is used only by layouts without per-azimuth
+    timestamps. Raises `BadInputError` naming the field and value that do not fit.
+    """
+    _check_layout(layout)
+    if encoding not in ("mono8", "8UC1"):
+        raise BadInputError(f"radar image encoding '{encoding}' is not supported: publish mono8")
+    if height <= 0 or width <= 0:
+        raise BadInputError(f"radar image has zero size (height={height}, width={width})")
+    if step != width:
+        raise BadInputError(f"radar image step {step} must equal width {width} for mono8")
+    if len(data) != height * step:
+        raise BadInputError(f"radar image data has {len(data)} bytes, expected height*step = {height * step} (truncated?)")
+    if layout == "oxford" and width <= OXFORD_META_COLUMNS:
+        raise BadInputError(f"radar image width {width} does not fit the oxford layout (needs > {OXFORD_META_COLUMNS} columns)")
+    raw = np.frombuffer(data, dtype=np.uint8).reshape(height, width)
+    return _scan_from_array(raw, layout, params, stamp_us)
+
+
+def decode_png(data: bytes, layout: str, params: RadarParams = RadarParams(), stamp_us: int = 0) -> PolarScan:
+    """Turn PNG bytes (a file, or `sensor_msgs/CompressedImage` data) into a scan."""
+    _check_layout(layout)
+    if len(data) < 8 or data[:8] != b"\x89PNG\r\n\x1a\n":
+        raise BadInputError("radar data is not a PNG (missing PNG signature)")
+    raw = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise BadInputError("radar PNG could not be decoded (truncated or corrupt)")
+    if raw.ndim != 2 or raw.dtype != np.uint8:
+        raise BadInputError(f"radar PNG must be 8-bit single-channel, got dtype {raw.dtype} with shape {raw.shape}")
+    return _scan_from_array(raw, layout, params, stamp_us)

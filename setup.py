@@ -1,0 +1,38 @@
+"""Packaging for radar_lidar_loc: works with `pip install -e .` and with colcon (ament_python)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "radar_lidar_loc"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    description="Spinning-radar localization on lidar maps with a shared embedding (ROS 2 Jazzy)",
+    license="Apache-2.0",
+    python_requires=">=3.10",
+    packages=find_packages(exclude=["test", "test.*"]),
+    package_data={PACKAGE: ["nn/weights/*.pt", "nn/weights/*.yaml", "sim/presets/*.yaml"]},
+    include_package_data=True,
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
+    ],
+    # The package's own requirements stay loose; the dev/CI install pins torch to the CPU wheel.
+    install_requires=["numpy", "opencv-python-headless", "pyyaml", "rosbags>=0.11", "filterpy",
+                      "torch", "tqdm", "matplotlib", "scipy"],
+    extras_require={"test": ["pytest", "ruff", "evo"]},
+    zip_safe=False,
+    entry_points={
+        "console_scripts": [
+            "rll = radar_lidar_loc.cli:main",
+            "tracker = radar_lidar_loc.ros.tracker_node:main",
+            "map_server = radar_lidar_loc.ros.map_server_node:main",
+            "global_localizer = radar_lidar_loc.ros.global_localizer_node:main",
+            "player = radar_lidar_loc.ros.player_node:main",
+        ],
+    },
+)
