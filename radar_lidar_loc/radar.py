@@ -242,14 +242,16 @@ class PolarScan:
         [j, j+1) * 2*pi / sectors from forward (see docs/internal-api.md).
         """
         if rings <= 0 or sectors <= 0 or max_range_m <= 0:
-            raise BadInputError(f"to_ring_sector needs positive rings, sectors, max_range_m; got {rings}, {sectors}, {max_range_m}")
+            raise BadInputError(
+                f"to_ring_sector needs positive rings, sectors, max_range_m; got {rings}, {sectors}, {max_range_m}")
         a, b = self.intensities.shape
         n_bins = min(b, int(round(max_range_m / self.range_resolution_m)))
         ring_of_bin = np.minimum((np.arange(n_bins) * rings) // n_bins, rings - 1)
         per_ring = np.zeros((a, rings), dtype=np.float64)
         np.add.at(per_ring.T, ring_of_bin, self.intensities[:, :n_bins].T)
         per_ring /= np.bincount(ring_of_bin, minlength=rings)[None, :]
-        sector_of_row = (np.floor(self.azimuths_cw_rad / (2.0 * np.pi) * sectors).astype(np.int64)) % sectors
+        # Integer arithmetic on encoder counts: exact at sector boundaries.
+        sector_of_row = (self.encoder_values.astype(np.int64) * sectors // self.encoder_size) % sectors
         out = np.zeros((sectors, rings), dtype=np.float64)
         np.add.at(out, sector_of_row, per_ring)
         counts = np.bincount(sector_of_row, minlength=sectors).astype(np.float64)
@@ -332,3 +334,28 @@ def decode_png(data: bytes, layout: str, params: RadarParams = RadarParams(), st
     if raw.ndim != 2 or raw.dtype != np.uint8:
         raise BadInputError(f"radar PNG must be 8-bit single-channel, got dtype {raw.dtype} with shape {raw.shape}")
     return _scan_from_array(raw, layout, params, stamp_us)
+
+
+@dataclass(frozen=True)
+class RadarInputConfig:
+    """How to read radar messages on a topic: the layout and the sensor parameters.
+
+    `layout`: "oxford" (per-azimuth metadata), "azimuth_rows" (plain azimuth rows) or "mulran"
+    (transposed range rows). The other fields are `RadarParams` (used where the layout carries no
+    metadata, and for the range resolution always).
+    """
+
+    layout: str = "oxford"
+    azimuths: int = 400
+    range_bins: int = 3768
+    range_resolution_m: float = 0.0432
+    encoder_size: int = 5600
+    rotation_hz: float = 4.0
+
+    def __post_init__(self) -> None:
+        _check_layout(self.layout)
+        self.params()  # validates the numbers
+
+    def params(self) -> RadarParams:
+        return RadarParams(self.azimuths, self.range_bins, self.range_resolution_m, self.encoder_size,
+                           self.rotation_hz)

@@ -1,0 +1,38 @@
+# radar_lidar_loc developer entry points. `make demo` and `make test` do all set-up themselves.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.setup-stamp
+
+# DDS stays on this machine, on a domain of this run's own.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export ROS_DOMAIN_ID ?= $(shell python3 -c 'import os; print(os.getpid() % 90 + 5)')
+export RLL_TORCH_THREADS ?= 2
+# Radar scans are 1.5 MB messages: shared memory large enough for them (see the file).
+export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_large_messages.xml
+
+.PHONY: setup test test-all lint bench demo clean
+
+setup: $(STAMP)
+
+$(STAMP): requirements-dev.txt setup.py pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements-dev.txt
+	$(PY) -m pip install --quiet --no-deps -e .
+	touch $(STAMP)
+
+test: setup
+	$(PY) -m ruff check .
+	$(PY) -m pytest -q test
+
+lint: setup
+	$(PY) -m ruff check .
+
+bench: setup
+	$(PY) scripts/bench.py --json runs/bench.json
+
+demo: setup
+	$(VENV)/bin/rll demo --out runs/demo
+
+clean:
+	rm -rf build install log runs .pytest_cache .ruff_cache

@@ -1,0 +1,25 @@
+# Parameters of the `global_localizer` node
+# (ros2 run radar_lidar_loc global_localizer --ros-args --params-file config/global_localizer.yaml -p map_path:=MAP)
+global_localizer:
+  ros__parameters:
+    map_path: ""                  # map store directory (required)
+    weights: ""                   # place-recognition weights; "" = shipped radar_lidar_loc/nn/weights/place_recognition.pt
+    radar.layout: oxford          # oxford | azimuth_rows | mulran
+    radar.azimuths: 400
+    radar.range_bins: 3768
+    radar.range_resolution_m: 0.0432
+    radar.encoder_size: 5600
+    radar.rotation_hz: 4.0
+    base_to_radar_x: 0.0          # radar pose in base_link (m, m, rad)
+    base_to_radar_y: 0.0
+    base_to_radar_yaw: 0.0
+    retry_until_confident: true   # after an unconfident answer, retry on each following scan
+    localizer.top_k: 10                       # candidates from the descriptor search
+    localizer.max_descriptor_distance: 0.6    # best match farther than this: not confident
+    localizer.max_ratio: 0.95                 # best / best-elsewhere distance ratio must be below this
+    localizer.separation_m: 10.0              # "elsewhere" = at least this far from the best match
+    localizer.sigma_xy_m: 1.5                 # std of a confident answer (+ spread of close candidates)
+    localizer.sigma_yaw_deg: 3.0
+    localizer.softmax_temperature: 0.02
+    localizer.unconfident_sigma_xy_m: 100.0
+    localizer.unconfident_sigma_yaw_deg: 180.0

@@ -1,0 +1,245 @@
+"""`rll eval place-recognition --map MAP --query SESSION --json FILE` (DESIGN.md contract 3).
+
+Database: the map drive's keyframes (lidar submap images for L2L and R2L, the map drive's radar
+ring x sector images for R2R). Queries: the query drive's radar scans (R2R, R2L) and its lidar
+submaps at keyframe spacing (L2L). A query is a hit when its top-1 database entry lies within
+`--threshold` (3 m) of the query's ground-truth position; queries with no database entry within
+the threshold are left out (and counted). Scan Context and the shared embedding run on the same
+queries in the same run. Prints a table like the paper's Table I and per-query latency; writes
+the JSON of contract 3 and a recall-vs-distance-threshold PNG.
+
+Scan Context images: lidar = max point height per cell (the original); radar = mean intensity
+per cell. For R2L the table also shows Scan Context on the lidar occupancy image (the variant with
+the same input as the network); the JSON's `scan_context` holds the max-height numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from radar_lidar_loc.errors import BadInputError
+
+MODES = ("L2L", "R2R", "R2L")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--map", required=True, type=Path, help="map store directory (rll build-map)")
+    p.add_argument("--query", required=True, type=Path, help="query session bag (another drive of the same place)")
+    p.add_argument("--json", required=True, type=Path, help="results JSON to write")
+    p.add_argument("--weights", type=Path, default=None, help="place-recognition weights (default: shipped)")
+    p.add_argument("--threshold", type=float, default=3.0, help="hit distance (m), default 3")
+    p.add_argument("--plot", type=Path, default=None, help="recall-vs-threshold PNG (default: next to --json)")
+    p.add_argument("--max-queries", type=int, default=0, help="use at most this many radar queries (0 = all)")
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+
+
+def _radar_queries(session, max_queries: int, rings: int, sectors: int, max_range_m: float):
+    """(positions (Q, 2), images (Q, R, S), scans' conversion ms) of the query drive's radar scans."""
+    from tqdm import tqdm
+
+    from radar_lidar_loc.place_recognition.descriptors import radar_ring_sector
+
+    xy, imgs, conv_ms = [], [], []
+    n = len(session)
+    step = max(1, math.ceil(n / max_queries)) if max_queries > 0 else 1
+    for i, frame in enumerate(tqdm(session.radar_frames(), total=n, desc="query radar scans", file=sys.stderr)):
+        if i % step or frame.gt is None:
+            continue
+        t0 = time.perf_counter()
+        img = radar_ring_sector(frame.scan, rings, sectors, max_range_m)
+        conv_ms.append((time.perf_counter() - t0) * 1e3)
+        # The query's position is the radar's; the map keyframes are base_link poses.
+        b2r = session.info.base_to_radar
+        pr = frame.gt @ b2r
+        xy.append((pr.x, pr.y))
+        imgs.append(img)
+    return np.asarray(xy, dtype=np.float64).reshape(-1, 2), np.asarray(imgs, dtype=np.float32), np.asarray(conv_ms)
+
+
+def _lidar_queries(session_path: Path, spacing_m: float):
+    """(positions (Q, 2), occupancy (Q, R, S), max height (Q, R, S)) of the query drive's lidar submaps.
+
+    The query drive is put through the same map builder as the database (into a temporary
+    directory), so its submaps are made exactly as the keyframes were.
+    """
+    import tempfile
+
+    from radar_lidar_loc.mapping import MapBuildConfig, MapStore, build_map
+
+    with tempfile.TemporaryDirectory(prefix="rll_eval_pr_") as tmp:
+        qmap = Path(tmp) / "query_map"
+        build_map(session_path, qmap, MapBuildConfig(keyframe_spacing_m=spacing_m), progress=True)
+        kd = MapStore(qmap).keyframe_data()
+    return kd.poses[:, :2].copy(), kd.occupancy, kd.max_height
+
+
+def _nearest_db_distance(q_xy: np.ndarray, db_xy: np.ndarray) -> np.ndarray:
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(db_xy).query(q_xy, k=1)
+    return np.asarray(d)
+
+
+def _scan_context(db_imgs: np.ndarray, q_imgs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Top-1 index per query and per-query ms (ring-key tree + column-shift search)."""
+    from radar_lidar_loc.place_recognition.scan_context import ScanContextDatabase
+
+    db = ScanContextDatabase(db_imgs)
+    idx, ms = np.zeros(len(q_imgs), dtype=np.int64), np.zeros(len(q_imgs))
+    for i, q in enumerate(q_imgs):
+        t0 = time.perf_counter()
+        idx[i] = db.query(q).index
+        ms[i] = (time.perf_counter() - t0) * 1e3
+    return idx, ms
+
+
+def _embedding(model, db_desc: np.ndarray, q_imgs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Top-1 index per query and per-query ms (network + descriptor + exact search)."""
+    from radar_lidar_loc.place_recognition.index import DescriptorIndex
+
+    index = DescriptorIndex(db_desc)
+    idx, ms = np.zeros(len(q_imgs), dtype=np.int64), np.zeros(len(q_imgs))
+    for i, q in enumerate(q_imgs):
+        t0 = time.perf_counter()
+        _, d = model.describe(q[None])
+        idx[i] = index.search(d[0], 1)[0][0]
+        ms[i] = (time.perf_counter() - t0) * 1e3
+    return idx, ms
+
+
+def _recall(err_m: np.ndarray, threshold: float) -> float:
+    return float(100.0 * np.mean(err_m <= threshold)) if len(err_m) else float("nan")
+
+
+def _plot(curves: dict, path: Path, threshold: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    th = np.linspace(0.0, 25.0, 101)
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4), sharey=True)
+    for ax, mode in zip(axes, MODES, strict=True):
+        for label, err in curves.get(mode, {}).items():
+            ax.plot(th, [100.0 * np.mean(err <= t) if len(err) else np.nan for t in th], label=label)
+        ax.axvline(threshold, color="grey", ls=":")
+        ax.set_title(mode)
+        ax.set_xlabel("distance threshold (m)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel("Recall@1 (%)")
+    axes[0].set_ylim(0, 100)
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def run(args: argparse.Namespace) -> int:
+    from radar_lidar_loc.datasets import Session
+    from radar_lidar_loc.mapping import MapStore
+    from radar_lidar_loc.place_recognition.localizer import EmbeddingModel, GlobalLocalizer
+
+    out: Path = args.json
+    plot = args.plot or out.with_name(out.stem + "_recall.png")
+    for p in (out, plot):
+        if p.exists() and not args.force:
+            raise BadInputError(f"{p} exists: pass --force to overwrite it")
+    if not args.threshold > 0:
+        raise BadInputError(f"--threshold must be positive, got {args.threshold}")
+    if not args.query.exists():
+        raise BadInputError(f"query session {args.query} does not exist")
+    store = MapStore(args.map)
+    kd = store.keyframe_data()
+    db_xy = kd.poses[:, :2]
+    spacing = 2.0
+
+    # The lidar database's descriptors come through the map store's cache (keyed by weights hash).
+    gl = GlobalLocalizer(store, args.weights)
+    model: EmbeddingModel = gl.model
+    cfg = model.config
+    if kd.occupancy.shape[1:] != (cfg.rings, cfg.sectors):
+        raise BadInputError(f"map keyframe images are {kd.occupancy.shape[1:]}, the weights expect "
+                            f"{(cfg.rings, cfg.sectors)}")
+    _, radar_db_desc = model.describe(kd.radar)
+
+    session = Session(args.query)
+    r_xy, r_img, conv_ms = _radar_queries(session, args.max_queries, cfg.rings, cfg.sectors, cfg.max_range_m)
+    l_xy, l_occ, l_mh = _lidar_queries(args.query, spacing)
+    if len(r_xy) == 0:
+        raise BadInputError(f"query session {args.query} has no radar scans with ground truth")
+
+    th = args.threshold
+    r_keep = _nearest_db_distance(r_xy, db_xy) <= th
+    l_keep = _nearest_db_distance(l_xy, db_xy) <= th if len(l_xy) else np.zeros(0, bool)
+    r_xy, r_img, conv_ms = r_xy[r_keep], r_img[r_keep], conv_ms[r_keep]
+    l_xy, l_occ, l_mh = l_xy[l_keep], l_occ[l_keep], l_mh[l_keep]
+    print(f"database {len(db_xy)} keyframes; queries: {len(r_xy)} radar ({int((~r_keep).sum())} without a "
+          f"keyframe within {th} m left out), {len(l_xy)} lidar submaps", file=sys.stderr)
+
+    def err(idx, q_xy):
+        return np.linalg.norm(db_xy[idx] - q_xy, axis=1)
+
+    results: dict = {"scan_context": {}, "shared_embedding": {}}
+    curves: dict = {m: {} for m in MODES}
+    latency: dict = {}
+    sc_r2l_occ = None
+    # Scan Context
+    if len(l_xy):
+        i, _ = _scan_context(kd.max_height, l_mh)
+        curves["L2L"]["Scan Context"] = err(i, l_xy)
+    i, ms_sc_r2r = _scan_context(kd.radar, r_img)
+    curves["R2R"]["Scan Context"] = err(i, r_xy)
+    i, ms_sc = _scan_context(kd.max_height, r_img)
+    curves["R2L"]["Scan Context"] = err(i, r_xy)
+    i, _ = _scan_context(kd.occupancy, r_img)
+    curves["R2L"]["Scan Context (occupancy)"] = sc_r2l_occ = err(i, r_xy)
+    latency["scan_context"] = ms_sc + conv_ms
+    # Shared embedding
+    if len(l_xy):
+        i, _ = _embedding(model, gl.index.descriptors, l_occ)
+        curves["L2L"]["Shared embedding"] = err(i, l_xy)
+    i, _ = _embedding(model, radar_db_desc, r_img)
+    curves["R2R"]["Shared embedding"] = err(i, r_xy)
+    i, ms_se = _embedding(model, gl.index.descriptors, r_img)
+    curves["R2L"]["Shared embedding"] = err(i, r_xy)
+    latency["shared_embedding"] = ms_se + conv_ms
+
+    for mode in MODES:
+        results["scan_context"][mode] = round(_recall(curves[mode].get("Scan Context", np.zeros(0)), th), 2)
+        results["shared_embedding"][mode] = round(_recall(curves[mode].get("Shared embedding", np.zeros(0)), th), 2)
+    doc = {
+        "threshold_m": float(th),
+        "n_database": int(len(db_xy)),
+        "n_queries": int(len(r_xy)),
+        "methods": results,
+        "query_ms": {k: round(float(np.median(v)), 3) for k, v in latency.items()},
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=2) + "\n")
+    os.replace(tmp, out)
+    _plot(curves, plot, th)
+
+    name = session.info.provenance.get("world", args.query.name) if isinstance(session.info.provenance, dict) else ""
+    print(f"\nRecall@1 (%) at {th:g} m, multi-session place recognition ({name})")
+    print(f"{'':6}{'Scan Context':>14}{'Shared Embedding':>18}   queries")
+    counts = {"L2L": len(l_xy), "R2R": len(r_xy), "R2L": len(r_xy)}
+    for mode in MODES:
+        print(f"{mode:6}{results['scan_context'][mode]:>14.2f}{results['shared_embedding'][mode]:>18.2f}   "
+              f"{counts[mode]}")
+    print(f"{'R2L*':6}{_recall(sc_r2l_occ, th):>14.2f}{'':>18}   (* Scan Context on lidar occupancy)")
+    for k, v in latency.items():
+        print(f"query latency {k}: median {np.median(v):.2f} ms, p95 {np.percentile(v, 95):.2f} ms "
+              f"(incl. radar ring x sector {np.median(conv_ms):.2f} ms)")
+    print(f"wrote {out} and {plot}")
+    return 0

@@ -1,0 +1,29 @@
+"""`rll play SESSION [--rate R] [--clock] [--loop] [--topics ...] [--start-offset S]`.
+
+Same as the `player` executable (radar_lidar_loc.ros.player_node); rclpy is imported only when
+the command runs, so `rll --help` works without ROS.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The player's options; the `player` executable uses this same function."""
+    parser.add_argument("session", help="session bag directory")
+    parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (1.0 = recorded timing)")
+    parser.add_argument("--clock", action="store_true", help="publish /clock (rosgraph_msgs/Clock) with bag time")
+    parser.add_argument("--loop", action="store_true", help="start over at the end (bag time jumps back)")
+    parser.add_argument("--topics", nargs="+", default=None, metavar="TOPIC", help="play only these topics")
+    parser.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+                        help="skip the first S seconds of the bag")
+    parser.add_argument("--delay", type=float, default=0.0, metavar="S",
+                        help="wait S seconds after creating the publishers (lets subscribers discover them)")
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def run(args: argparse.Namespace) -> int:
+    from radar_lidar_loc.ros.player_node import run_player
+
+    return run_player(args)

@@ -1,0 +1,175 @@
+"""`rll train place-recognition`: train the shared-embedding place recognizer on simulated worlds.
+
+Samples come from the simulator's sample API for every (preset, training seed); they are rendered
+once into an NPZ cache (default: a folder under the system temp dir, reused across runs with the
+same sampling settings). Training seeds must be < 1000: worlds with seeds >= 1000 are kept for
+evaluation. Writes the weights (atomically), a YAML record of the command, seeds, commit and
+per-epoch results beside them, and a loss-curve PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import yaml
+
+from radar_lidar_loc.errors import BadInputError
+
+DEFAULT_OUT = Path(__file__).resolve().parents[1] / "nn" / "weights" / "place_recognition.pt"
+
+
+def _seeds(text: str) -> tuple[int, ...]:
+    """'1-8' or '1,2,5' -> tuple of ints."""
+    out: list[int] = []
+    try:
+        for part in text.split(","):
+            if "-" in part:
+                a, b = part.split("-")
+                out.extend(range(int(a), int(b) + 1))
+            elif part.strip():
+                out.append(int(part))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"seeds must look like '1-8' or '1,3,5', got {text!r}") from exc
+    return tuple(out)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="weights file to write (default: the shipped one)")
+    p.add_argument("--presets", default="urban,riverside,campus", help="comma-separated world presets")
+    p.add_argument("--seeds", type=_seeds, default=None, help="training world seeds, e.g. 1-8 (all < 1000)")
+    p.add_argument("--val-seed", type=int, default=None, help="validation world seed (< 1000, not a training seed)")
+    p.add_argument("--places-per-world", type=int, default=None, help="training places per (preset, seed)")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--batch-places", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--margin", type=float, default=None)
+    p.add_argument("--cache", type=Path, default=None, help="sample cache folder (default: under the temp dir)")
+    p.add_argument("--plot", type=Path, default=None, help="loss-curve PNG (default: next to --out)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing weights file")
+
+
+def _config(args):
+    from radar_lidar_loc.training.place_recognition import TrainConfig
+
+    cfg = TrainConfig()
+    over = {}
+    presets = tuple(s.strip() for s in args.presets.split(",") if s.strip())
+    if not presets:
+        raise BadInputError("--presets is empty: name at least one of urban, riverside, campus")
+    over["presets"] = presets
+    for name, attr in (("seeds", "train_seeds"), ("val_seed", "val_seed"), ("places_per_world", "places_per_world"),
+                       ("epochs", "epochs"), ("batch_places", "batch_places"), ("lr", "lr"), ("margin", "margin")):
+        v = getattr(args, name)
+        if v is not None:
+            over[attr] = v
+    cfg = replace(cfg, **over)
+    if cfg.val_seed in cfg.train_seeds:
+        raise BadInputError(f"--val-seed {cfg.val_seed} is also a training seed: pick another")
+    if cfg.epochs < 1 or cfg.places_per_world < 1:
+        raise BadInputError("--epochs and --places-per-world must be >= 1")
+    return cfg
+
+
+def _git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parents[2],
+                             capture_output=True, text=True, timeout=10, check=False)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _world_samples(preset: str, seed: int, n: int, cfg, world_id: int, cache_dir: Path, bar):
+    from dataclasses import asdict
+
+    from radar_lidar_loc.training.place_recognition import PlaceSamples, generate_places
+
+    blob = json.dumps([preset, seed, n, asdict(cfg.samples), 1], sort_keys=True).encode()
+    key = hashlib.sha256(blob).hexdigest()[:12]
+    path = cache_dir / f"places_{preset}_{seed}_{n}_{key}.npz"
+    if path.is_file():
+        try:
+            s = PlaceSamples.load(path)
+            bar.update(n)
+            s.world[:] = world_id
+            return s
+        except (OSError, ValueError, KeyError):
+            path.unlink(missing_ok=True)
+    s = generate_places(preset, seed, n, cfg.samples, world_id, progress=bar)
+    s.save(path)
+    return s
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from radar_lidar_loc.nn import weights as weight_io
+    from radar_lidar_loc.training import place_recognition as tp
+
+    cfg = _config(args)
+    out: Path = args.out
+    if out.exists() and not args.force:
+        raise BadInputError(f"{out} exists: pass --force to overwrite it")
+    weight_io.set_threads()
+    cache_dir = args.cache or Path(tempfile.gettempdir()) / "rll_place_recognition_cache"
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    worlds = [(p, s) for p in cfg.presets for s in cfg.train_seeds]
+    total = len(worlds) * cfg.places_per_world + len(cfg.presets) * cfg.val_places_per_world
+    parts, vparts = [], []
+    with tqdm(total=total, desc="rendering samples", unit="place", file=sys.stderr) as bar:
+        for wid, (preset, seed) in enumerate(worlds):
+            parts.append(_world_samples(preset, seed, cfg.places_per_world, cfg, wid, cache_dir, bar))
+        for k, preset in enumerate(cfg.presets):
+            vparts.append(_world_samples(preset, cfg.val_seed, cfg.val_places_per_world, cfg, 10_000 + k,
+                                         cache_dir, bar))
+    train_set, val_set = tp.PlaceSamples.concat(parts), tp.PlaceSamples.concat(vparts)
+    t_samples = time.perf_counter() - t_start
+    print(f"samples: {len(train_set)} training places from {len(worlds)} worlds, {len(val_set)} validation "
+          f"places ({t_samples:.0f} s)", file=sys.stderr)
+
+    def bar_factory(total, desc):
+        return tqdm(total=total, desc=desc, unit="step", file=sys.stderr, leave=False)
+
+    model, history = tp.train(cfg, train_set, val_set, progress_factory=bar_factory,
+                              log=lambda m: print(m, file=sys.stderr))
+    t_total = time.perf_counter() - t_start
+    command = "rll " + " ".join(sys.argv[1:]) if Path(sys.argv[0]).name in ("rll", "cli.py") else " ".join(sys.argv)
+    record = {
+        "command": command,
+        "git_commit": _git_commit(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "training_seconds": round(t_total, 1),
+        "sample_seconds": round(t_samples, 1),
+        "train_worlds": [{"preset": p, "seed": s} for p, s in worlds],
+        "validation_worlds": [{"preset": p, "seed": cfg.val_seed} for p in cfg.presets],
+        "evaluation_seeds": "1000 and above (never used in training)",
+        "config": tp.config_record(cfg),
+        "epochs": [{"epoch": i + 1, "loss": round(history["epoch_loss"][i], 5),
+                    "val_recall_at_1": {k: round(v, 2) for k, v in history["val"][i].items() if k != "n"},
+                    "seconds": round(history["epoch_s"][i], 1)} for i in range(len(history["epoch_loss"]))],
+        "torch_threads": int(os.environ.get("RLL_TORCH_THREADS", "1")),
+    }
+    meta = {**model.meta(), "training": {k: record[k] for k in ("command", "git_commit", "created")},
+            "train_seeds": list(cfg.train_seeds), "presets": list(cfg.presets)}
+    weight_io.save_weights(model.state_dict(), out, meta)
+    record["weights_sha256_16"] = weight_io.weights_hash(out)
+    rec_path = out.with_suffix(".yaml")
+    tmp = rec_path.with_name(rec_path.name + ".tmp")
+    tmp.write_text(yaml.safe_dump(record, sort_keys=False))
+    os.replace(tmp, rec_path)
+    plot = args.plot or out.with_name(out.stem + "_training.png")
+    tp.plot_history(history, plot)
+    last = history["val"][-1]
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB), {rec_path}, {plot}; total {t_total / 60:.1f} min; "
+          f"final val Recall@1 R2L {last['R2L']:.1f}% L2L {last['L2L']:.1f}% R2R {last['R2R']:.1f}%")
+    return 0

@@ -1,0 +1,123 @@
+"""`rll train tracking`: train the shared-embedding tracking net on simulated pairs.
+
+Writes the weights (`--out`, default the shipped `nn/weights/tracking.pt`), a YAML record beside
+them (command, config, seeds, git commit, validation RMSE per epoch, time) and a loss-curve PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from radar_lidar_loc.errors import BadInputError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from radar_lidar_loc.nn.tracking_net import DEFAULT_TRACKING_WEIGHTS
+
+    parser.add_argument("--out", type=Path, default=DEFAULT_TRACKING_WEIGHTS, help="weights file to write")
+    parser.add_argument("--config", type=Path, help="YAML with TrackingTrainConfig fields")
+    parser.add_argument("--presets", nargs="+", help="world presets (default: urban riverside campus)")
+    parser.add_argument("--seeds", type=int, nargs="+", help="training world seeds (< 1000)")
+    parser.add_argument("--pairs", type=int, help="training pairs")
+    parser.add_argument("--val-pairs", type=int, help="validation pairs")
+    parser.add_argument("--epochs", type=int, help="epochs")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing weights file")
+
+
+def _git_head() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).resolve().parents[2]).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _plot_losses(history: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    for key, label in (("step_loss", "total"), ("step_l1", "L1 cross entropy"), ("step_l2", "L2 (m^2 + deg^2)")):
+        v = np.asarray(history[key])
+        k = max(1, len(v) // 50)
+        a.plot(np.convolve(v, np.ones(k) / k, mode="valid"), label=label)
+    a.set_yscale("log")
+    a.set_xlabel("step")
+    a.set_title("training loss (running mean)")
+    a.legend()
+    ep = np.arange(len(history["val"]))
+    b.plot(ep, [v["rmse_translation_m"] for v in history["val"]], "o-", label="translation RMSE (m)")
+    b.plot(ep, [v["rmse_rotation_deg"] for v in history["val"]], "s-", label="rotation RMSE (deg)")
+    b.set_xlabel("epoch")
+    b.set_title("validation")
+    b.legend()
+    fig.tight_layout()
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    import numpy as np
+    import yaml
+    from tqdm import tqdm
+
+    from radar_lidar_loc.config import config_to_dict, load_config
+    from radar_lidar_loc.nn.tracking_net import TrackingNet, save_tracking_net
+    from radar_lidar_loc.nn.weights import set_threads
+    from radar_lidar_loc.training.tracking import TrackingTrainConfig, make_pairs, train
+
+    out: Path = args.out
+    if out.exists() and not args.force:
+        raise BadInputError(f"{out} exists: pass --force to overwrite it")
+    cfg = load_config(TrackingTrainConfig, args.config) if args.config else TrackingTrainConfig()
+    overrides = {"presets": args.presets, "train_seeds": args.seeds, "train_pairs": args.pairs,
+                 "val_pairs": args.val_pairs, "epochs": args.epochs}
+    cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+    set_threads()
+    from radar_lidar_loc.sim.samples import SampleGenerator
+
+    t_start = time.time()
+    rng = np.random.default_rng(cfg.sample_seed)
+    train_gens = [SampleGenerator(p, s) for s in cfg.train_seeds for p in cfg.presets]
+    val_gens = [SampleGenerator(p, s) for s in cfg.val_seeds for p in cfg.presets]
+    with tqdm(total=cfg.train_pairs + cfg.val_pairs, desc="simulating pairs", unit="pair") as bar:
+        train_set = make_pairs(train_gens, cfg.train_pairs, cfg, rng, bar)
+        val_set = make_pairs(val_gens, cfg.val_pairs, cfg, rng, bar)
+    net = TrackingNet(cfg.spec)
+
+    def bar_factory(total, desc):
+        return tqdm(total=total, desc=desc, unit="batch")
+
+    history = train(net, train_set, val_set, cfg, bar_factory, log=lambda m: print(m, file=sys.stderr))
+    record = {
+        "command": "rll train tracking " + " ".join(sys.argv[3:] if sys.argv[1:3] == ["train", "tracking"] else sys.argv[1:]),
+        "git_head": _git_head(),
+        "config": config_to_dict(cfg),
+        "train_seeds": list(cfg.train_seeds),
+        "val_seeds": list(cfg.val_seeds),
+        "eval_seeds_excluded": ">= 1000",
+        "validation": history["val"],
+        "temperature": float(net.temperature.detach()),
+        "wall_time_s": round(time.time() - t_start, 1),
+        "torch_threads": int(__import__("torch").get_num_threads()),
+    }
+    save_tracking_net(net, out, {"record": yaml.safe_dump(record, sort_keys=False)})
+    yml = out.with_suffix(".yaml")
+    tmp = yml.with_name(yml.name + ".tmp")
+    tmp.write_text(yaml.safe_dump(record, sort_keys=False))
+    os.replace(tmp, yml)
+    _plot_losses(history, out.with_name(out.stem + "_loss.png"))
+    print(f"wrote {out}, {yml} and {out.with_name(out.stem + '_loss.png')}; validation {history['val'][-1]}")
+    return 0

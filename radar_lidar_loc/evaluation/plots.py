@@ -1,0 +1,61 @@
+"""PNG plots of evaluation results (matplotlib, Agg backend; files written atomically)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def plot_errors_over_time(path: str | Path, series: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+                          title: str = "") -> None:
+    """series: name -> (time s, translation error m, rotation error deg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    for name, (t, et, er) in series.items():
+        a.plot(t, et, label=name, lw=1)
+        b.plot(t, er, label=name, lw=1)
+    a.set_ylabel("translation error (m)")
+    b.set_ylabel("rotation error (deg)")
+    b.set_xlabel("time (s)")
+    a.set_yscale("symlog", linthresh=1.0)
+    b.set_yscale("symlog", linthresh=1.0)
+    a.legend()
+    a.set_title(title)
+    fig.tight_layout()
+    _save(fig, Path(path))
+
+
+def plot_trajectories(path: str | Path, truth: np.ndarray, estimates: dict[str, np.ndarray], title: str = "") -> None:
+    """Top view (map frame, x right, y up) of ground truth and estimates, each (N, 3)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 8))
+    ax.plot(truth[:, 0], truth[:, 1], "k-", lw=2, label="ground truth")
+    for name, p in estimates.items():
+        if len(p):
+            ax.plot(p[:, 0], p[:, 1], lw=1, label=name)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend()
+    ax.set_title(title)
+    fig.tight_layout()
+    _save(fig, Path(path))

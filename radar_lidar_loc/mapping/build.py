@@ -1,0 +1,259 @@
+"""`build_map`: a map store (DESIGN.md contract 2) from a session's lidar scans and ground truth.
+
+Per lidar sweep (streamed, never all in memory): the sweep's points (lidar frame) are lifted to
+heights above the ground (`lidar.mount_z_m` of session.yaml), cut to the height band around the
+radar's mounting height, moved into the map frame through ground truth @ base_link->lidar, and
+(1) counted into the 0.25 m occupancy tiles (`raster.TileAccumulator`), (2) merged into the
+place-recognition submaps (`submaps.keyframe_submaps`, a keyframe every 2 m). Everything is
+written into a temporary sibling directory that is renamed to the output at the very end.
+
+Session points carry no per-point time (contract 1), so sweeps are not motion-compensated: at
+10 m/s one 100 ms sweep spans 1 m of travel; the sweep is placed at its stamp's pose.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from radar_lidar_loc.errors import BadInputError
+from radar_lidar_loc.geometry import Pose2
+from radar_lidar_loc.lidar import HeightBand
+from radar_lidar_loc.mapping.keyframes import KeyframeWriter, NearestRadar
+from radar_lidar_loc.mapping.metadata import map_metadata, write_map_yaml
+from radar_lidar_loc.mapping.raster import TileAccumulator
+from radar_lidar_loc.mapping.submaps import SubmapConfig, keyframe_submaps
+from radar_lidar_loc.mapping.tiles import TileGrid
+
+
+@dataclass
+class MapBuildConfig:
+    """Map building parameters (metres unless stated).
+
+    `lidar_height_m` / `radar_height_m`: heights of the lidar origin and of the radar above the
+    ground under base_link; None = from session.yaml (`lidar.mount_z_m`, `lidar.radar_mount_z_m`);
+    the radar defaults to the lidar's height when the session does not say (both sit on the roof).
+    """
+
+    resolution_m: float = 0.25
+    tile_size_m: float = 100.0
+    saturation_hits: int = 4
+    band: HeightBand = field(default_factory=HeightBand)
+    lidar_height_m: float | None = None
+    radar_height_m: float | None = None
+    min_range_m: float = 2.5  # drop returns from the ego vehicle
+    max_range_m: float = 100.0
+    keyframe_spacing_m: float = 2.0
+    submap: SubmapConfig = field(default_factory=SubmapConfig)
+    flush_after_scans: int = 200
+
+    def __post_init__(self) -> None:
+        if self.saturation_hits < 1 or self.saturation_hits > 255:
+            raise BadInputError(f"saturation_hits must be in 1..255, got {self.saturation_hits}")
+        if not 0 <= self.min_range_m < self.max_range_m:
+            raise BadInputError(f"need 0 <= min_range_m < max_range_m, got {self.min_range_m}, {self.max_range_m}")
+        if not self.keyframe_spacing_m > 0:
+            raise BadInputError(f"keyframe_spacing_m must be positive, got {self.keyframe_spacing_m}")
+        TileGrid(self.resolution_m, self.tile_size_m)
+
+
+@dataclass
+class BuildReport:
+    """What a build did, with its speed (written to the map as `build_report.yaml`)."""
+
+    frames: int = 0
+    frames_without_pose: int = 0
+    keyframes: int = 0
+    tiles: int = 0
+    distance_m: float = 0.0
+    seconds: float = 0.0
+    bytes_on_disk: int = 0
+    peak_resident_tiles: int = 0
+    tile_reloads: int = 0
+    radar_keyframes: bool = False
+
+    @property
+    def scans_per_s(self) -> float:
+        return self.frames / self.seconds if self.seconds > 0 else 0.0
+
+    def summary(self) -> str:
+        km = self.distance_m / 1000.0
+        per_km = f", {self.seconds / km:.1f} s/km, {self.bytes_on_disk / 1e6 / km:.2f} MB/km" if km > 0 else ""
+        return (f"{self.frames} scans, {self.distance_m:.0f} m, {self.tiles} tiles, {self.keyframes} keyframes "
+                f"in {self.seconds:.1f} s ({self.scans_per_s:.1f} scans/s{per_km}); "
+                f"{self.bytes_on_disk / 1e6:.2f} MB on disk")
+
+
+@dataclass
+class LidarSweep:
+    """A lidar sweep for `build_map_from_frames`: stamp, points (N, >=3) lidar frame, base_link gt pose."""
+
+    stamp_ns: int
+    points: np.ndarray
+    gt: Pose2 | None
+
+
+def build_map(session_path: str | Path, out_dir: str | Path, config: MapBuildConfig | None = None,
+              force: bool = False, progress: bool = True) -> BuildReport:
+    """Build the map store `out_dir` from the session bag `session_path` (lidar + ground truth;
+    radar, when present, fills the keyframes' R2R images). Raises `BadInputError` for a bad
+    session or an existing output without `force`."""
+    from radar_lidar_loc.datasets.session import TOPIC_GT, TOPIC_LIDAR, TOPIC_RADAR, Session
+
+    config = config or MapBuildConfig()
+    out_dir = Path(out_dir)
+    _check_output(out_dir, force)
+    with Session(session_path, require=[TOPIC_LIDAR, TOPIC_GT]) as session:
+        info = session.info
+        lidar_h = config.lidar_height_m if config.lidar_height_m is not None else _num(info.lidar, "mount_z_m", None)
+        if lidar_h is None:
+            raise BadInputError(f"session {session_path}: session.yaml lidar.mount_z_m (lidar height above ground) "
+                                "is missing; set it there or pass the lidar height in the build config")
+        radar_h = (config.radar_height_m if config.radar_height_m is not None
+                   else _num(info.lidar, "radar_mount_z_m", lidar_h))
+        radar = session.radar_frames() if session.has(TOPIC_RADAR) else None
+        frames = (LidarSweep(f.stamp_ns, f.points, f.gt) for f in session.lidar_frames())
+        source = {"path": str(Path(session_path).resolve()), "provenance": info.provenance}
+        return build_map_from_frames(frames, out_dir, info.base_to_lidar, lidar_h, radar_h, config,
+                                     radar_frames=radar, source=source, force=force, progress=progress,
+                                     total=session.topics.get(TOPIC_LIDAR))
+
+
+def _num(d: dict, key: str, default: float | None) -> float | None:
+    v = d.get(key, default) if isinstance(d, dict) else default
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise BadInputError(f"session.yaml lidar.{key} must be a number (metres), got {v!r}")
+    return float(v)
+
+
+def _check_output(out_dir: Path, force: bool) -> None:
+    if out_dir.exists() and not force:
+        raise BadInputError(f"output {out_dir} already exists: pass --force to replace it")
+    if out_dir.exists() and not (out_dir / "map.yaml").is_file() and any(out_dir.iterdir()):
+        raise BadInputError(f"output {out_dir} exists and is not a map store: refusing to replace it")
+    if not out_dir.parent.exists():
+        raise BadInputError(f"output's parent directory {out_dir.parent} does not exist")
+
+
+def build_map_from_frames(frames: Iterable[LidarSweep], out_dir: str | Path, base_to_lidar: Pose2,
+                          lidar_height_m: float, radar_height_m: float, config: MapBuildConfig | None = None, *,
+                          radar_frames: Iterator | None = None, source: dict | None = None, force: bool = False,
+                          progress: bool = True, total: int | None = None) -> BuildReport:
+    """The map builder on any stream of sweeps (the session reader, a converter, a test).
+
+    Args:
+        frames: sweeps in time order; points in the `lidar` frame (m), gt = base_link in map.
+        base_to_lidar: pose of the lidar in base_link; lidar_height_m / radar_height_m: heights
+            above the ground (m) of the lidar origin and the radar.
+        radar_frames: optional time-ordered frames with `stamp_ns` and `scan` (PolarScan) for the
+            keyframes' radar images (zeros without).
+    """
+    from tqdm import tqdm
+
+    config = config or MapBuildConfig()
+    out_dir = Path(out_dir)
+    _check_output(out_dir, force)
+    t0 = time.perf_counter()
+    tmp = out_dir.parent / f".{out_dir.name}.building-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    report = BuildReport(radar_keyframes=radar_frames is not None)
+    try:
+        grid = TileGrid(config.resolution_m, config.tile_size_m)
+        tiles = TileAccumulator(grid, config.saturation_hits, tmp / "tiles", config.flush_after_scans)
+        sub = config.submap
+        kf_writer = KeyframeWriter(tmp / "keyframes", sub.rings, sub.sectors)
+        radar = NearestRadar(radar_frames, sub.rings, sub.sectors, sub.max_range_m)
+        band_lo = radar_height_m + config.band.z_min_m
+        band_hi = radar_height_m + config.band.z_max_m
+        bar = tqdm(total=total, unit="scan", desc="build-map", disable=not progress, mininterval=0.5)
+        last = None
+
+        def scans() -> Iterator[tuple[int, Pose2, np.ndarray, np.ndarray]]:
+            nonlocal last
+            for f in frames:
+                bar.update(1)
+                if f.gt is None:
+                    report.frames_without_pose += 1
+                    continue
+                report.frames += 1
+                if last is not None:
+                    report.distance_m += f.gt.distance(last)
+                last = f.gt
+                pts = np.asarray(f.points, dtype=np.float32)
+                if pts.ndim != 2 or pts.shape[1] < 3:
+                    raise BadInputError(f"lidar sweep at {f.stamp_ns} ns has shape {pts.shape}, expected (N, >=3)")
+                pts = pts[np.all(np.isfinite(pts[:, :3]), axis=1)]
+                rng = np.hypot(pts[:, 0], pts[:, 1])
+                pts = pts[(rng >= config.min_range_m) & (rng < config.max_range_m)]
+                world = np.empty((len(pts), 3), dtype=np.float32)
+                world[:, :2] = (f.gt @ base_to_lidar).transform_points(pts[:, :2])
+                world[:, 2] = pts[:, 2] + lidar_height_m
+                inband = world[(world[:, 2] >= band_lo) & (world[:, 2] < band_hi)]
+                tiles.add_scan(inband)
+                bar.set_postfix(tiles=tiles.resident, km=f"{report.distance_m / 1000:.2f}", refresh=False)
+                yield f.stamp_ns, f.gt, inband, world
+
+        for kf in keyframe_submaps(scans(), config.keyframe_spacing_m, sub):
+            r = radar.at(kf.stamp_ns)
+            kf_writer.add(kf.index, kf.pose, kf.occupancy, kf.max_height,
+                          r if r is not None else np.zeros((sub.rings, sub.sectors), np.float32))
+        bar.close()
+        if report.frames == 0:
+            raise BadInputError("the session has no lidar sweep with a ground-truth pose: nothing to map")
+        written = tiles.finish()
+        report.keyframes = kf_writer.close()
+        report.tiles = len(written)
+        report.peak_resident_tiles = tiles.peak_resident
+        report.tile_reloads = tiles.reloads
+        report.radar_keyframes = radar.used > 0
+        meta = map_metadata(
+            TileGrid(config.resolution_m, config.tile_size_m), written, config.saturation_hits,
+            height_band={
+                "reference": "radar mounting height above the ground", "z_min_m": float(config.band.z_min_m),
+                "z_max_m": float(config.band.z_max_m), "radar_height_m": float(radar_height_m),
+                "lidar_height_m": float(lidar_height_m), "ground_z_min_m": float(band_lo),
+                "ground_z_max_m": float(band_hi),
+            },
+            source=source or {},
+            keyframes={"dir": "keyframes", "spacing_m": float(config.keyframe_spacing_m), "count": report.keyframes,
+                       **asdict(sub), "radar": report.radar_keyframes,
+                       "frame": "base_link of the keyframe pose (ring x sector convention of docs/internal-api.md)"},
+        )
+        report.seconds = time.perf_counter() - t0
+        write_map_yaml(tmp, meta)
+        report.bytes_on_disk = sum(p.stat().st_size for p in tmp.rglob("*") if p.is_file())
+        rep = {k: v for k, v in asdict(report).items()}
+        rep["scans_per_s"] = report.scans_per_s
+        rep["config"] = _plain(asdict(config))
+        (tmp / "build_report.yaml").write_text(yaml.safe_dump(rep, sort_keys=False))
+        if out_dir.exists():
+            old = out_dir.parent / f".{out_dir.name}.old-{os.getpid()}"
+            out_dir.rename(old)
+            tmp.rename(out_dir)
+            shutil.rmtree(old)
+        else:
+            tmp.rename(out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return report
+
+
+def _plain(v):
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v

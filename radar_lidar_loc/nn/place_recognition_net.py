@@ -1,0 +1,80 @@
+"""The shared-embedding place-recognition network (the paper's joint-learning DiSCO).
+
+One U-Net, the same weights for radar and lidar, maps a ring x sector image (rings, sectors) to a
+one-channel embedding of the same shape; `descriptor()` turns embeddings into unit-norm |FFT2|
+descriptors (radar_lidar_loc.place_recognition.descriptors). Convolutions pad circularly, so the
+network commutes with a circular shift along sectors (a yaw) up to the pooling grid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+from radar_lidar_loc.nn.unet import UNet
+from radar_lidar_loc.place_recognition.descriptors import DESCRIPTOR_SIZE, fft_descriptor
+
+
+@dataclass(frozen=True)
+class PlaceRecognitionNetConfig:
+    """Architecture; stored in the weights' meta so a file rebuilds the network it was trained with."""
+
+    rings: int = 40
+    sectors: int = 120
+    max_range_m: float = 80.0
+    base_channels: int = 16
+    levels: int = 3
+    descriptor_size: int = DESCRIPTOR_SIZE
+
+
+class PlaceRecognitionNet(nn.Module):
+    """Shared U-Net + FFT-magnitude descriptor.
+
+    Input: (N, rings, sectors) or (N, 1, rings, sectors) ring x sector images, any modality. Each
+    image is standardized (zero mean, unit variance) first, so radar intensities (~0.05) and lidar
+    occupancies (0/1) enter on the same scale.
+    """
+
+    def __init__(self, config: PlaceRecognitionNetConfig = PlaceRecognitionNetConfig()) -> None:
+        super().__init__()
+        self.config = config
+        self.unet = UNet(in_ch=1, out_ch=1, base=config.base_channels, levels=config.levels, padding_mode="circular")
+
+    @staticmethod
+    def standardize(images: torch.Tensor) -> torch.Tensor:
+        if images.dim() == 3:
+            images = images[:, None]
+        mean = images.mean(dim=(-2, -1), keepdim=True)
+        std = images.std(dim=(-2, -1), keepdim=True)
+        return (images - mean) / (std + 1e-6)
+
+    def embed(self, images: torch.Tensor) -> torch.Tensor:
+        """(N, [1,] rings, sectors) -> (N, rings, sectors) embeddings."""
+        return self.unet(self.standardize(images))[:, 0]
+
+    def descriptor(self, embeddings: torch.Tensor) -> torch.Tensor:
+        """(N, rings, sectors) embeddings -> (N, descriptor_size**2) unit-norm descriptors."""
+        return fft_descriptor(embeddings, self.config.descriptor_size)
+
+    def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Images -> (embeddings (N, rings, sectors), descriptors (N, D))."""
+        emb = self.embed(images)
+        return emb, self.descriptor(emb)
+
+    def meta(self) -> dict:
+        return {"architecture": "PlaceRecognitionNet", "config": asdict(self.config)}
+
+    @staticmethod
+    def from_meta(meta: dict) -> PlaceRecognitionNet:
+        from radar_lidar_loc.errors import BadWeightsError
+
+        if meta.get("architecture") != "PlaceRecognitionNet" or not isinstance(meta.get("config"), dict):
+            raise BadWeightsError("weights are not a PlaceRecognitionNet (meta 'architecture' differs): "
+                                  "pass the place-recognition weights file")
+        try:
+            cfg = PlaceRecognitionNetConfig(**meta["config"])
+        except TypeError as exc:
+            raise BadWeightsError(f"place-recognition weights have an unknown config: {exc}") from exc
+        return PlaceRecognitionNet(cfg)

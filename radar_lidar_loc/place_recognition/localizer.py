@@ -1,0 +1,235 @@
+"""Global localization without a prior: a radar scan -> a pose on the lidar map, with confidence.
+
+Pipeline (docs/place_recognition.md): radar scan -> ring x sector image (radar frame) -> shared
+U-Net embedding -> |FFT2| descriptor -> exact top-k among the map's keyframe descriptors (lidar
+submaps, cached in the map store keyed by the weights' hash) -> yaw of each candidate from the
+circular correlation of the embeddings -> a confidence test (distance and distinctiveness of the
+best match against the best candidate elsewhere on the map) -> pose and covariance.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from radar_lidar_loc.errors import BadInputError, BadMapError
+from radar_lidar_loc.geometry import Pose2
+from radar_lidar_loc.nn import weights as weight_io
+from radar_lidar_loc.place_recognition import index as pr_index
+from radar_lidar_loc.place_recognition.descriptors import estimate_yaw, radar_ring_sector
+from radar_lidar_loc.radar import PolarScan
+
+SHIPPED_WEIGHTS = weight_io.WEIGHTS_DIR / "place_recognition.pt"
+
+
+@dataclass
+class GlobalLocalizerConfig:
+    """Search and confidence parameters (see config/global_localizer.yaml).
+
+    top_k: candidates kept from the descriptor search.
+    max_descriptor_distance: a best match farther than this (unit-norm descriptors, in [0, 2]) is
+        not confident.
+    max_ratio: best distance / best distance of a candidate at least `separation_m` away must be
+        below this for a confident answer (a distinctive place).
+    sigma_xy_m, sigma_yaw_deg: standard deviations of a confident answer (keyframe spacing and
+        positive radius set the first, the sector width the second); spread among the likely
+        candidates is added on top.
+    softmax_temperature: turns descriptor distances into candidate weights for that spread.
+    unconfident_sigma_xy_m, unconfident_sigma_yaw_deg: what an unconfident answer reports.
+    """
+
+    top_k: int = 10
+    max_descriptor_distance: float = 0.6
+    max_ratio: float = 0.95
+    separation_m: float = 10.0
+    sigma_xy_m: float = 1.5
+    sigma_yaw_deg: float = 3.0
+    softmax_temperature: float = 0.02
+    unconfident_sigma_xy_m: float = 100.0
+    unconfident_sigma_yaw_deg: float = 180.0
+
+    def __post_init__(self) -> None:
+        if self.top_k < 1:
+            raise BadInputError(f"parameter 'top_k' must be >= 1, got {self.top_k}")
+        for name in ("max_descriptor_distance", "max_ratio", "separation_m", "sigma_xy_m", "sigma_yaw_deg",
+                     "softmax_temperature", "unconfident_sigma_xy_m", "unconfident_sigma_yaw_deg"):
+            if not getattr(self, name) > 0:
+                raise BadInputError(f"parameter '{name}' must be > 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class GlobalPose:
+    """Result of one global localization.
+
+    pose: base_link in the map frame (m, rad); covariance: (3, 3) over (x, y, yaw) in m^2, rad^2;
+    score: descriptor distance of the best match (lower is better); confident: whether the match
+    passed the confidence test; reason: a plain-language account of the decision.
+    """
+
+    pose: Pose2
+    covariance: np.ndarray
+    score: float
+    confident: bool
+    reason: str
+    candidates: tuple = ()  # (keyframe id, descriptor distance, Pose2) of the top-k, best first
+    query_ms: float = 0.0
+
+
+class EmbeddingModel:
+    """Loaded place-recognition network: ring x sector images -> embeddings and descriptors."""
+
+    def __init__(self, weights: str | Path | None = None) -> None:
+        import torch
+
+        from radar_lidar_loc.nn.place_recognition_net import PlaceRecognitionNet
+
+        weight_io.set_threads()
+        self.path = Path(weights) if weights is not None else SHIPPED_WEIGHTS
+        state, meta = weight_io.load_weights(self.path)
+        self.net = PlaceRecognitionNet.from_meta(meta)
+        try:
+            self.net.load_state_dict(state, strict=True)
+        except RuntimeError as exc:
+            from radar_lidar_loc.errors import BadWeightsError
+
+            raise BadWeightsError(f"weights file {self.path} does not fit the network: {exc}") from exc
+        self.net.eval()
+        self.meta = meta
+        self.hash = weight_io.weights_hash(self.path)
+        self._torch = torch
+
+    @property
+    def config(self):
+        return self.net.config
+
+    def describe(self, images: np.ndarray, batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
+        """(N, rings, sectors) -> (embeddings (N, rings, sectors) float32, descriptors (N, D) float32)."""
+        images = np.asarray(images, dtype=np.float32)
+        if images.ndim == 2:
+            images = images[None]
+        cfg = self.net.config
+        if images.shape[1:] != (cfg.rings, cfg.sectors):
+            raise BadInputError(f"ring x sector images are {images.shape[1:]}, the network expects "
+                                f"{(cfg.rings, cfg.sectors)}")
+        embs, descs = [], []
+        with self._torch.inference_mode():
+            for i in range(0, len(images), batch):
+                e, d = self.net(self._torch.from_numpy(np.ascontiguousarray(images[i:i + batch])))
+                embs.append(e.numpy())
+                descs.append(d.numpy())
+        return np.concatenate(embs), np.concatenate(descs)
+
+    def radar_image(self, scan: PolarScan) -> np.ndarray:
+        cfg = self.net.config
+        return radar_ring_sector(scan, cfg.rings, cfg.sectors, cfg.max_range_m)
+
+
+def _map_dir(map_store) -> Path | None:
+    for attr in ("path", "root", "map_dir", "directory"):
+        p = getattr(map_store, attr, None)
+        if p is not None:
+            return Path(p)
+    return None
+
+
+class GlobalLocalizer:
+    """Radar place recognition on a map store's keyframes (docs/internal-api.md).
+
+    Args:
+        map_store: a `radar_lidar_loc.mapping.MapStore` (its `.keyframes()` gives ids, map-frame
+            poses and lidar ring x sector images).
+        weights: a place-recognition weights file; None = the shipped one.
+        config: `GlobalLocalizerConfig`.
+    """
+
+    def __init__(self, map_store, weights: str | Path | None = None,
+                 config: GlobalLocalizerConfig | None = None) -> None:
+        self.config = config or GlobalLocalizerConfig()
+        self.model = EmbeddingModel(weights)
+        ids, poses, images = map_store.keyframes()
+        ids = np.asarray(ids, dtype=np.int64)
+        poses = np.asarray(poses, dtype=np.float64)
+        images = np.asarray(images, dtype=np.float32)
+        if len(ids) == 0:
+            raise BadMapError("the map store has no place-recognition keyframes: rebuild it with `rll build-map`")
+        if poses.shape != (len(ids), 3) or images.shape[0] != len(ids):
+            raise BadMapError(f"map keyframes are inconsistent: {len(ids)} ids, poses {poses.shape}, "
+                              f"images {images.shape}")
+        self.ids, self.poses = ids, poses
+        self.embeddings, descriptors, self.cache_file = self._database(map_store, ids, images)
+        self.index = pr_index.DescriptorIndex(descriptors)
+
+    def _database(self, map_store, ids, images) -> tuple[np.ndarray, np.ndarray, Path | None]:
+        """Keyframe embeddings and descriptors: from the map's cache, or computed and cached."""
+        src = pr_index.images_sha(images)
+        mdir = _map_dir(map_store)
+        kdir = mdir / "keyframes" if mdir is not None else None
+        if kdir is not None and kdir.is_dir():
+            cache = pr_index.load_cache(kdir, self.model.hash, src)
+            if cache is not None and np.array_equal(cache.ids, ids):
+                path = pr_index.cache_path(kdir, self.model.hash)
+                return cache.embeddings.astype(np.float32), cache.descriptors, path
+        emb, desc = self.model.describe(images)
+        written = None
+        if kdir is not None and kdir.is_dir():
+            written = pr_index.save_cache(kdir, self.model.hash, pr_index.DescriptorCache(ids, desc, emb, src))
+        return emb, desc, written
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def localize(self, scan: PolarScan, base_to_radar: Pose2 = Pose2()) -> GlobalPose:
+        """Pose of base_link in the map frame from one radar scan (radar frame), with confidence."""
+        t0 = time.perf_counter()
+        image = self.model.radar_image(scan)
+        return self.localize_image(image, base_to_radar, t0)
+
+    def localize_image(self, image: np.ndarray, base_to_radar: Pose2 = Pose2(), t0: float | None = None) -> GlobalPose:
+        """As `localize`, from a radar ring x sector image (rings, sectors) in the radar frame."""
+        t0 = time.perf_counter() if t0 is None else t0
+        if not np.all(np.isfinite(image)):
+            raise BadInputError("radar ring x sector image has non-finite values")
+        if float(np.ptp(image)) == 0.0:
+            raise BadInputError("radar scan is blank (all bins equal): nothing to recognize")
+        emb, desc = self.model.describe(image)
+        cfg = self.config
+        idx, dist = self.index.search(desc[0], cfg.top_k)
+        radar_to_base = base_to_radar.inverse()
+        cands = []
+        for i, d in zip(idx, dist, strict=True):
+            rel_yaw, _ = estimate_yaw(emb[0], self.embeddings[i])
+            kf = Pose2.from_array(self.poses[i])
+            # The keyframe image is in its base_link frame; the query's radar sits rel_yaw from it.
+            cands.append((int(self.ids[i]), float(d), kf @ Pose2(0.0, 0.0, rel_yaw) @ radar_to_base))
+        best_pose = cands[0][2]
+        d1 = float(dist[0])
+        xy = self.poses[idx, :2]
+        far = np.linalg.norm(xy - xy[0], axis=1) >= cfg.separation_m
+        # Without a far candidate in the top-k, the k-th distance bounds the best one elsewhere.
+        d_alt = float(dist[far][0]) if far.any() else float(dist[-1]) if len(dist) > 1 else 2.0
+        ratio = d1 / max(d_alt, 1e-9)
+        confident = d1 <= cfg.max_descriptor_distance and ratio <= cfg.max_ratio
+        if confident:
+            w = np.exp(-(dist - d1) / cfg.softmax_temperature)
+            w /= w.sum()
+            spread = (w[:, None, None] * np.einsum("ki,kj->kij", xy - xy[0], xy - xy[0])).sum(axis=0)
+            cov = np.zeros((3, 3))
+            cov[:2, :2] = spread + np.eye(2) * cfg.sigma_xy_m**2
+            cov[2, 2] = math.radians(cfg.sigma_yaw_deg) ** 2
+            reason = (f"matched keyframe {cands[0][0]} (descriptor distance {d1:.3f}, ratio {ratio:.2f} to the best "
+                      f"candidate >= {cfg.separation_m:.0f} m away)")
+        else:
+            cov = np.diag([cfg.unconfident_sigma_xy_m**2] * 2 + [math.radians(cfg.unconfident_sigma_yaw_deg) ** 2])
+            why = []
+            if d1 > cfg.max_descriptor_distance:
+                why.append(f"best descriptor distance {d1:.3f} > {cfg.max_descriptor_distance}")
+            if ratio > cfg.max_ratio:
+                why.append(f"not distinctive: ratio {ratio:.2f} > {cfg.max_ratio} to a candidate "
+                           f">= {cfg.separation_m:.0f} m away")
+            reason = "no confident match: " + "; ".join(why)
+        return GlobalPose(best_pose, cov, d1, bool(confident), reason, tuple(cands),
+                          (time.perf_counter() - t0) * 1e3)

@@ -1,0 +1,278 @@
+"""Shared ROS 2 plumbing for the nodes: QoS, diagnostics, throttled logs, parameters, conversions.
+
+Only modules under `radar_lidar_loc.ros` import rclpy; everything here is a thin adapter over the
+core types (`PolarScan`, `Pose2`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+import typing
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
+
+from radar_lidar_loc.config import load_config
+from radar_lidar_loc.errors import BadInputError, RllError
+from radar_lidar_loc.geometry import Pose2, cov3_to_ros6x6, quaternion_to_yaw, ros6x6_to_cov3, yaw_to_quaternion
+from radar_lidar_loc.radar import PolarScan, RadarParams, decode_image, decode_png
+
+# ---------------------------------------------------------------------------------------- QoS
+
+
+def sensor_qos() -> QoSProfile:
+    """Sensor data: best effort, keep last 5 (also matches reliable publishers)."""
+    return qos_profile_sensor_data
+
+
+def reliable_qos(depth: int = 10) -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def latched_qos() -> QoSProfile:
+    """Reliable + transient_local, depth 1: late subscribers get the last message (maps, poses)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+# ---------------------------------------------------------------------------------------- time
+
+
+def stamp_to_ns(stamp) -> int:
+    """builtin_interfaces/Time -> integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int):
+    from builtin_interfaces.msg import Time
+
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+# ---------------------------------------------------------------------------------------- logs
+
+
+class ThrottledLog:
+    """At most one log line per key per `period_s`; says how many were suppressed meanwhile."""
+
+    def __init__(self, node: Node, period_s: float = 5.0) -> None:
+        self._node = node
+        self._period = period_s
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def _emit(self, level: str, key: str, message: str) -> None:
+        now = time.monotonic()
+        if now - self._last.get(key, -math.inf) < self._period:
+            self._suppressed[key] = self._suppressed.get(key, 0) + 1
+            return
+        n = self._suppressed.pop(key, 0)
+        suffix = f" ({n} similar suppressed)" if n else ""
+        self._last[key] = now
+        getattr(self._node.get_logger(), level)(message + suffix)
+
+    def info(self, key: str, message: str) -> None:
+        self._emit("info", key, message)
+
+    def warn(self, key: str, message: str) -> None:
+        self._emit("warning", key, message)
+
+    def error(self, key: str, message: str) -> None:
+        self._emit("error", key, message)
+
+
+# ---------------------------------------------------------------------------------------- diagnostics
+
+
+class DiagnosticsReporter:
+    """Counters and values of one node, published on `/diagnostics` at `rate_hz`.
+
+    `level` follows diagnostic_msgs: OK, WARN, ERROR; `message` is a plain-language status
+    ("waiting for map", "tracking").
+    """
+
+    OK = DiagnosticStatus.OK
+    WARN = DiagnosticStatus.WARN
+    ERROR = DiagnosticStatus.ERROR
+
+    def __init__(self, node: Node, name: str, rate_hz: float = 1.0) -> None:
+        self._node = node
+        self._name = name
+        self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", reliable_qos(10))
+        self.counters: dict[str, int] = {}
+        self.values: dict[str, Any] = {}
+        self.level = DiagnosticStatus.OK
+        self.message = "starting"
+        self._timer = node.create_timer(1.0 / rate_hz, self.publish)
+
+    def count(self, key: str, n: int = 1) -> None:
+        self.counters[key] = self.counters.get(key, 0) + n
+
+    def set(self, key: str, value: Any) -> None:
+        self.values[key] = value
+
+    def status(self, level: int, message: str) -> None:
+        self.level = level
+        self.message = message
+
+    def publish(self) -> None:
+        st = DiagnosticStatus()
+        st.level = self.level  # diagnostic_msgs levels are single bytes (OK = b"\x00")
+        st.name = f"{self._node.get_name()}: {self._name}"
+        st.message = self.message
+        st.hardware_id = self._node.get_fully_qualified_name()
+        items = {**{k: str(v) for k, v in self.counters.items()}, **{k: _fmt(v) for k, v in self.values.items()}}
+        st.values = [KeyValue(key=k, value=v) for k, v in sorted(items.items())]
+        arr = DiagnosticArray()
+        arr.header.stamp = self._node.get_clock().now().to_msg()
+        arr.status = [st]
+        self._pub.publish(arr)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+# ---------------------------------------------------------------------------------------- parameters
+
+
+def _flatten_fields(cls: type, prefix: str = "") -> list[tuple[str, Any, Any]]:
+    """(dotted name, default, type) of every leaf field of a (nested) config dataclass."""
+    out = []
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        t = hints[f.name]
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        if dataclasses.is_dataclass(t):
+            out.extend(_flatten_fields(t, f"{prefix}{f.name}."))
+        else:
+            out.append((f"{prefix}{f.name}", default, t))
+    return out
+
+
+def declare_config(node: Node, cls: type) -> Any:
+    """Declare every field of config dataclass `cls` as a ROS parameter (dotted names for nested
+    configs), read them back and validate through `load_config`. Raises `BadInputError` naming the
+    parameter on a bad value."""
+    nested: dict[str, Any] = {}
+    for name, default, _t in _flatten_fields(cls):
+        value = default if not isinstance(default, tuple) else list(default)
+        node.declare_parameter(name, value, ParameterDescriptor(dynamic_typing=True))
+        got = node.get_parameter(name).value
+        d = nested
+        parts = name.split(".")
+        for p in parts[:-1]:
+            d = d.setdefault(p, {})
+        d[parts[-1]] = got
+    return load_config(cls, nested)
+
+
+def run_node(make_node: Callable[[], Node], argv: list[str] | None = None) -> int:
+    """rclpy boilerplate for `main()`: init, build the node, spin, shut down cleanly.
+
+    A configuration or start-up `RllError` is printed as one line and the process exits 1.
+    """
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    node = None
+    try:
+        node = make_node()
+        rclpy.spin(node)
+    except RllError as exc:
+        print(f"[radar_lidar_loc] fatal: {exc}", file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+# ---------------------------------------------------------------------------------------- conversions
+
+
+def scan_from_image_msg(msg, layout: str, params: RadarParams) -> PolarScan:
+    """sensor_msgs/Image -> PolarScan through the one decoder (`radar.decode_image`)."""
+    return decode_image(msg.encoding, int(msg.height), int(msg.width), int(msg.step), bytes(msg.data), layout,
+                        params, stamp_to_ns(msg.header.stamp) // 1000)
+
+
+def scan_from_compressed_msg(msg, layout: str, params: RadarParams) -> PolarScan:
+    """sensor_msgs/CompressedImage (PNG) -> PolarScan."""
+    fmt = msg.format.lower()
+    if "png" not in fmt:
+        raise BadInputError(f"radar CompressedImage format '{msg.format}' is not supported: publish png")
+    return decode_png(bytes(msg.data), layout, params, stamp_to_ns(msg.header.stamp) // 1000)
+
+
+def image_msg_from_scan(scan: PolarScan, frame_id: str = "radar", stamp_ns: int | None = None):
+    """PolarScan -> sensor_msgs/Image in the Oxford layout (mono8, header stamp = middle azimuth)."""
+    from sensor_msgs.msg import Image
+
+    raw = scan.to_oxford_array()
+    msg = Image()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = ns_to_stamp(stamp_ns if stamp_ns is not None else scan.stamp_us * 1000)
+    msg.height, msg.width = raw.shape
+    msg.encoding = "mono8"
+    msg.is_bigendian = 0
+    msg.step = raw.shape[1]
+    msg.data = raw.tobytes()
+    return msg
+
+
+def pose_to_msg(pose: Pose2, cov3: np.ndarray, stamp, frame_id: str = "map") -> PoseWithCovarianceStamped:
+    """Pose2 + (3,3) covariance -> PoseWithCovarianceStamped (6x6 row-major, z/roll/pitch small)."""
+    msg = PoseWithCovarianceStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.pose.pose.position.x = float(pose.x)
+    msg.pose.pose.position.y = float(pose.y)
+    qx, qy, qz, qw = yaw_to_quaternion(pose.yaw)
+    o = msg.pose.pose.orientation
+    o.x, o.y, o.z, o.w = qx, qy, qz, qw
+    msg.pose.covariance = [float(v) for v in cov3_to_ros6x6(cov3)]
+    return msg
+
+
+def pose_from_msg(msg: PoseWithCovarianceStamped, expected_frame: str = "map") -> tuple[Pose2, np.ndarray]:
+    """Validate and convert a PoseWithCovarianceStamped; raises `BadInputError` naming the field."""
+    if msg.header.frame_id != expected_frame:
+        raise BadInputError(f"pose header.frame_id is '{msg.header.frame_id}', expected '{expected_frame}'")
+    p, o = msg.pose.pose.position, msg.pose.pose.orientation
+    vals = {"position.x": p.x, "position.y": p.y, "orientation.x": o.x, "orientation.y": o.y,
+            "orientation.z": o.z, "orientation.w": o.w}
+    for k, v in vals.items():
+        if not math.isfinite(v):
+            raise BadInputError(f"pose {k} is {v}: must be finite")
+    norm = math.sqrt(o.x**2 + o.y**2 + o.z**2 + o.w**2)
+    if abs(norm - 1.0) > 1e-2:
+        raise BadInputError(f"pose orientation quaternion has norm {norm:.4f}, expected 1")
+    cov = np.asarray(msg.pose.covariance, dtype=np.float64)
+    if not np.all(np.isfinite(cov)):
+        raise BadInputError("pose covariance contains NaN or inf")
+    cov3 = ros6x6_to_cov3(cov)
+    if np.any(np.diag(cov3) < 0):
+        raise BadInputError(f"pose covariance has negative variances {np.diag(cov3).tolist()}")
+    return Pose2(p.x, p.y, quaternion_to_yaw(o.x, o.y, o.z, o.w)), cov3

@@ -1,0 +1,61 @@
+"""Radar Cartesian BEV for the matcher, optionally motion compensated.
+
+Without motion this is exactly `PolarScan.to_cartesian` (the Oxford SDK's sampling). With a
+velocity, every BEV pixel is the point as seen at the scan's reference time `stamp_us`: the
+azimuth that looked at it was measured at its own time t, when the sensor had moved by
+(vx t, vy t, wz t) under constant velocity; the point is sampled in that sensor frame. This is the
+same model as `PolarScan.motion_compensated`, but evaluated only at the W x W output pixels, which
+is far cheaper than resampling the whole polar scan (65 k pixels instead of 1.5 M cells).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from radar_lidar_loc.radar import PolarScan
+
+_GRID_CACHE: dict[tuple[float, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _pixel_points(res: float, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """REP-103 (x forward, y left) coordinates (m) of the SDK's pixel grid, each (W, W)."""
+    key = (res, width)
+    if key not in _GRID_CACHE:
+        half = (width / 2.0 - 0.5) * res if width % 2 == 0 else (width // 2) * res
+        coords = np.linspace(-half, half, width)
+        right, fwd = np.meshgrid(coords, -coords)
+        _GRID_CACHE[key] = (fwd, -right)
+    return _GRID_CACHE[key]
+
+
+def radar_bev(scan: PolarScan, resolution_m: float, width_px: int,
+              velocity: tuple[float, float, float] | None = None) -> np.ndarray:
+    """(W, W) float32 BEV of `scan` in the radar frame at `scan.stamp_us`.
+
+    velocity: (vx m/s, vy m/s, wz rad/s) of the radar in its own frame during the sweep; None or
+    zero gives `scan.to_cartesian(resolution_m, width_px)` unchanged.
+    """
+    if velocity is None or (abs(velocity[0]) + abs(velocity[1]) < 1e-3 and abs(velocity[2]) < 1e-4):
+        return scan.to_cartesian(resolution_m, width_px)
+    vx, vy, wz = (float(v) for v in velocity)
+    a = scan.intensities.shape[0]
+    az = scan.azimuths_cw_rad
+    step = float(az[1] - az[0])
+    t_rows = (scan.timestamps_us - scan.stamp_us).astype(np.float64) * 1e-6
+    px, py = _pixel_points(float(resolution_m), int(width_px))
+    qx, qy = px, py
+    for _ in range(2):
+        ang_cw = np.mod(-np.arctan2(qy, qx), 2.0 * np.pi)
+        row = np.clip((ang_cw - az[0]) / step, 0.0, a - 1.0)
+        t = np.interp(row, np.arange(a), t_rows)
+        th = wz * t
+        dx, dy = px - vx * t, py - vy * t
+        c, s = np.cos(th), np.sin(th)
+        qx, qy = c * dx + s * dy, -s * dx + c * dy  # R(-th) (p - v t)
+    rng = np.hypot(qx, qy)
+    ang_cw = np.mod(-np.arctan2(qy, qx), 2.0 * np.pi)
+    map_u = ((rng - scan.range_resolution_m / 2.0) / scan.range_resolution_m).astype(np.float32)
+    map_v = ((ang_cw - az[0]) / step + 1.0).astype(np.float32)
+    padded = np.concatenate([scan.intensities[-1:], scan.intensities, scan.intensities[:1]], axis=0)
+    return cv2.remap(padded, map_u, map_v, cv2.INTER_LINEAR)

@@ -1,0 +1,304 @@
+"""`Localizer`: the online pipeline (init -> track -> detect loss -> relocalize) shared by
+`rll eval tracking` and the `tracker` node.
+
+Frames: the state is the pose of `base_link` in `map`; the radar sits at `base_to_radar` on the
+vehicle. Scans are matched in the radar frame: the predicted radar pose is P_b @ E; the matched
+radar pose T_r gives the base measurement T_r @ E^-1, with the matcher's covariance carried through
+the Jacobians of both compositions.
+
+Per scan (`process`):
+1. Not initialised: ask the global localizer (if any) for a pose; a confident one starts the
+   filter, otherwise the result says "waiting for initial pose".
+2. Predict with the odometry increment (`odom` = base_link pose in the odom frame, any origin) or,
+   without odometry, with the constant-velocity model (velocity estimated from the track).
+3. Fetch and embed a map window when the prediction leaves the current one.
+4. Match (motion-compensated BEV), gate, update.
+5. Loss of track: `lost_after_failures` failed matches in a row (gated out, unconfident or at the
+   search edge) or a position standard deviation above `lost_position_std_m` -> lost. While lost,
+   global localization is tried every `relocalize_every` scans; a confident answer re-initialises
+   the filter (a relocalization) and tracking resumes.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from radar_lidar_loc.errors import BadInputError
+from radar_lidar_loc.geometry import Pose2, wrap_angle
+from radar_lidar_loc.radar import PolarScan
+from radar_lidar_loc.tracking.bev import radar_bev
+from radar_lidar_loc.tracking.filter import FilterConfig, PoseEKF, UpdateOutcome
+from radar_lidar_loc.tracking.matcher import LearnedEmbedder, Matcher, MatcherConfig, MatchResult, RawEmbedder
+
+METHODS = ("shared_embedding", "handcrafted", "odometry_only")
+
+STATUS_WAITING_POSE = "waiting_for_initial_pose"
+STATUS_TRACKING = "tracking"
+STATUS_LOST = "lost"
+
+
+@dataclass
+class LocalizerConfig:
+    """Configuration of the whole online pipeline (YAML: config/tracker.yaml `localizer:`).
+
+    method: "shared_embedding" (learned matcher), "handcrafted" (raw radar vs occupancy) or
+      "odometry_only" (dead reckoning from the initial pose, no matching).
+    weights: tracking-net weights file; "" = the shipped `nn/weights/tracking.pt`.
+    motion_compensation: de-skew each scan with the current velocity before matching.
+    min_confidence: matches below this (1 - normalised entropy) are not used.
+    lost_after_failures, lost_position_std_m: loss-of-track criteria (see module docstring).
+    relocalize_every: while lost, scans between global-localization attempts.
+    initial_std_m, initial_std_deg: covariance given to a pose from /initialpose without one.
+    """
+
+    method: str = "shared_embedding"
+    weights: str = ""
+    motion_compensation: bool = True
+    min_confidence: float = 0.1
+    lost_after_failures: int = 5
+    lost_position_std_m: float = 5.0
+    relocalize_every: int = 2
+    initial_std_m: float = 1.0
+    initial_std_deg: float = 2.0
+    matcher: MatcherConfig = field(default_factory=MatcherConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise BadInputError(f"parameter 'method' must be one of {', '.join(METHODS)}, got '{self.method}'")
+        if not 0.0 <= self.min_confidence < 1.0:
+            raise BadInputError(f"parameter 'min_confidence' must be in [0, 1), got {self.min_confidence}")
+        if self.lost_after_failures < 1 or self.relocalize_every < 1:
+            raise BadInputError("parameters 'lost_after_failures' and 'relocalize_every' must be >= 1")
+        if self.lost_position_std_m <= 0 or self.initial_std_m <= 0 or self.initial_std_deg <= 0:
+            raise BadInputError("parameters 'lost_position_std_m', 'initial_std_m', 'initial_std_deg' must be > 0")
+
+
+@dataclass
+class TrackResult:
+    """What the localizer made of one scan.
+
+    pose: base_link in map; covariance (3, 3) over (x m, y m, yaw rad); status: "tracking" or
+    "lost"; velocity: (vx m/s, vy m/s, wz rad/s) of base_link in its own frame; match/update: the
+    matcher's and the gate's outcome (None when not run); relocalized: this scan re-initialised
+    the filter from global localization; runtime_ms: wall time of `process` for this scan.
+    """
+
+    stamp_ns: int
+    pose: Pose2
+    covariance: np.ndarray
+    status: str
+    velocity: tuple[float, float, float]
+    match: MatchResult | None
+    update: UpdateOutcome | None
+    relocalized: bool
+    failures_in_row: int
+    lost_scans: int
+    relocalizations: int
+    runtime_ms: float
+
+
+def _rot3(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def compose_jacobian_left(a: Pose2, b: Pose2) -> np.ndarray:
+    """d(a @ b)/da (3x3)."""
+    c, s = math.cos(a.yaw), math.sin(a.yaw)
+    return np.array([[1.0, 0.0, -s * b.x - c * b.y], [0.0, 1.0, c * b.x - s * b.y], [0.0, 0.0, 1.0]])
+
+
+def make_embedder(cfg: LocalizerConfig):
+    """The matcher's embedder for a method (loads weights for the learned one)."""
+    if cfg.method == "handcrafted":
+        return RawEmbedder()
+    from radar_lidar_loc.nn.tracking_net import load_tracking_net
+    from radar_lidar_loc.nn.weights import set_threads
+
+    set_threads()
+    net, _ = load_tracking_net(cfg.weights or None)
+    return LearnedEmbedder(net)
+
+
+class Localizer:
+    """The online localizer (docs/internal-api.md).
+
+    map_store: anything with `.window(x, y, yaw, size_px, resolution_m) -> (W, W) float32`
+      (a `MapStore`, or the tracker node's window on `/map/local`); may be None until a map arrives
+      (`set_map_source`).
+    global_localizer: anything with `.localize(scan, base_to_radar) -> GlobalPose`, or None.
+    base_to_radar: the radar's mounting pose on base_link.
+    """
+
+    def __init__(self, map_store, config: LocalizerConfig | None = None, global_localizer=None,
+                 base_to_radar: Pose2 = Pose2(), embedder=None) -> None:
+        self.cfg = config or LocalizerConfig()
+        self.map_store = map_store
+        self.global_localizer = global_localizer
+        self.base_to_radar = base_to_radar
+        self.ekf = PoseEKF(self.cfg.filter)
+        self.matcher: Matcher | None = None
+        if self.cfg.method != "odometry_only":
+            self.matcher = Matcher(embedder if embedder is not None else make_embedder(self.cfg), self.cfg.matcher)
+        self.relocalizations = 0
+        self.lost_scans = 0
+        self.reset()
+
+    # ------------------------------------------------------------------ control
+    def reset(self) -> None:
+        """Forget the pose and all motion history (time jump, or before a new drive)."""
+        self.ekf = PoseEKF(self.cfg.filter)
+        self._last_stamp_ns: int | None = None
+        self._last_odom: Pose2 | None = None
+        self._velocity = np.zeros(3)
+        self._failures = 0
+        self._lost = False
+        self._since_reloc_try = 0
+        if self.matcher is not None:
+            self.matcher.clear_map()
+
+    def set_map_source(self, map_store) -> None:
+        """Replace the map (e.g. a new /map/local window); the embedded window is refreshed."""
+        self.map_store = map_store
+        if self.matcher is not None:
+            self.matcher.clear_map()
+
+    @property
+    def initialized(self) -> bool:
+        return self.ekf.initialized
+
+    @property
+    def lost(self) -> bool:
+        return self._lost
+
+    def set_initial_pose(self, pose: Pose2, cov3: np.ndarray | None = None) -> None:
+        """Start tracking at `pose` (base_link in map) with `cov3` (3x3; None = the configured one).
+
+        Raises BadInputError for a non-finite pose or a covariance that is not positive definite.
+        """
+        if cov3 is None:
+            cov3 = np.diag([self.cfg.initial_std_m ** 2, self.cfg.initial_std_m ** 2,
+                            math.radians(self.cfg.initial_std_deg) ** 2])
+        self.ekf.initialize(pose, cov3)
+        self._failures = 0
+        self._lost = False
+        self._velocity = np.zeros(3)
+        self._last_odom = None
+
+    # ------------------------------------------------------------------ per scan
+    def process(self, stamp_ns: int, scan: PolarScan, odom: Pose2 | tuple | None = None) -> TrackResult | None:
+        """Track one scan (stamp in ns; odom = base_link pose in the odom frame or None).
+
+        Returns None while there is no initial pose (and global localization could not give one).
+        A stamp earlier than the previous one resets the localizer (a looping bag).
+        """
+        t0 = time.perf_counter()
+        if odom is not None and not isinstance(odom, Pose2):
+            odom = Pose2.from_array(odom)
+        if self._last_stamp_ns is not None and stamp_ns < self._last_stamp_ns:
+            self.reset()
+        relocalized = False
+        prev_pose = self.ekf.pose if self.ekf.initialized else None
+        if not self.ekf.initialized:
+            if not self._try_global(scan):
+                self._last_stamp_ns = stamp_ns
+                return None
+            relocalized = True
+        else:
+            self._predict(stamp_ns, odom)
+        self._last_odom = odom
+        dt = (stamp_ns - self._last_stamp_ns) * 1e-9 if self._last_stamp_ns is not None else 0.0
+        self._last_stamp_ns = stamp_ns
+
+        match = update = None
+        if self.matcher is not None and self.map_store is not None:
+            match, update = self._match_and_update(scan)
+            ok = update is not None and update.accepted
+            self._failures = 0 if ok else self._failures + 1
+        pos_std = math.sqrt(max(self.ekf.covariance[0, 0], self.ekf.covariance[1, 1]))
+        if self.matcher is not None and (self._failures >= self.cfg.lost_after_failures
+                                         or pos_std > self.cfg.lost_position_std_m):
+            self._lost = True
+        if self._lost:
+            self.lost_scans += 1
+            self._since_reloc_try += 1
+            if self._since_reloc_try >= self.cfg.relocalize_every:
+                self._since_reloc_try = 0
+                if self._try_global(scan):
+                    relocalized = True
+        if odom is None and not relocalized and prev_pose is not None and dt > 0:
+            # Constant-velocity model: velocity from the filtered track, lightly smoothed.
+            step = prev_pose.inverse() @ self.ekf.pose
+            self._velocity = 0.5 * self._velocity + 0.5 * np.array([step.x, step.y, step.yaw]) / dt
+        return TrackResult(stamp_ns, self.ekf.pose, self.ekf.covariance, STATUS_LOST if self._lost else STATUS_TRACKING,
+                           tuple(float(v) for v in self._velocity), match, update, relocalized, self._failures,
+                           self.lost_scans, self.relocalizations, (time.perf_counter() - t0) * 1000.0)
+
+    def relocalize(self, scan: PolarScan) -> bool:
+        """Ask the global localizer now (the `~/relocalize` service); True if it gave a pose."""
+        return self._try_global(scan)
+
+    # ------------------------------------------------------------------ internals
+    def _try_global(self, scan: PolarScan) -> bool:
+        if self.global_localizer is None:
+            return False
+        gp = self.global_localizer.localize(scan, self.base_to_radar)
+        if not gp.confident:
+            return False
+        was_initialized = self.ekf.initialized
+        self.set_initial_pose(gp.pose, np.asarray(gp.covariance, dtype=np.float64))
+        if was_initialized:
+            self.relocalizations += 1
+        if self.matcher is not None:
+            self.matcher.clear_map()
+        return True
+
+    def _predict(self, stamp_ns: int, odom: Pose2 | None) -> None:
+        dt = (stamp_ns - self._last_stamp_ns) * 1e-9 if self._last_stamp_ns is not None else 0.0
+        if odom is not None and self._last_odom is not None:
+            u = self._last_odom.inverse() @ odom
+            if dt > 0:
+                self._velocity = np.array([u.x, u.y, u.yaw]) / dt
+            self.ekf.predict(u)
+        else:
+            v = self._velocity
+            self.ekf.predict(np.array([v[0] * dt, v[1] * dt, v[2] * dt]), constant_velocity=True)
+
+    def _radar_velocity(self) -> tuple[float, float, float]:
+        """base_link velocity (body frame) carried to the radar, in the radar frame."""
+        vx, vy, wz = self._velocity
+        e = self.base_to_radar
+        vrx, vry = vx - wz * e.y, vy + wz * e.x
+        c, s = math.cos(e.yaw), math.sin(e.yaw)
+        return (c * vrx + s * vry, -s * vrx + c * vry, wz)
+
+    def _match_and_update(self, scan: PolarScan) -> tuple[MatchResult | None, UpdateOutcome | None]:
+        cfg = self.cfg.matcher
+        base = self.ekf.pose
+        predicted_radar = base @ self.base_to_radar
+        if self.matcher.needs_map(predicted_radar):
+            window = self.map_store.window(predicted_radar.x, predicted_radar.y, predicted_radar.yaw,
+                                           cfg.anchor_px, cfg.resolution_m)
+            self.matcher.set_map(window, predicted_radar)
+        velocity = self._radar_velocity() if self.cfg.motion_compensation else None
+        bev = radar_bev(scan, cfg.resolution_m, cfg.radar_px, velocity)
+        match = self.matcher.match(bev, predicted_radar)
+        if match.at_edge or match.confidence < self.cfg.min_confidence:
+            return match, None
+        # Offset covariance -> radar pose (rotate by the predicted yaw) -> base pose (T_r @ E^-1).
+        e_inv = self.base_to_radar.inverse()
+        j1 = _rot3(predicted_radar.yaw)
+        j2 = compose_jacobian_left(match.pose, e_inv)
+        r = j2 @ j1 @ match.covariance @ j1.T @ j2.T
+        z = match.pose @ e_inv
+        return match, self.ekf.update(z, r)
+
+
+def pose_error(estimate: Pose2, truth: Pose2) -> tuple[float, float]:
+    """(translation error m, absolute yaw error rad) of an estimate against ground truth."""
+    return estimate.distance(truth), abs(float(wrap_angle(estimate.yaw - truth.yaw)))

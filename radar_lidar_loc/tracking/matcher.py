@@ -1,0 +1,350 @@
+"""Shared-embedding scan-to-map matcher: candidate SE(2) offsets scored by Euclidean distance.
+
+Frames and images. A radar BEV (`PolarScan.to_cartesian`) and a map window (`MapStore.window`) are
+W x W float32 images in the BEV convention of docs/internal-api.md: row 0 = forward (+x), column
+0 = left (+y); pixel (r, c) is the point x = (c0 - r) * res, y = (c0 - c) * res, c0 = (W - 1) / 2.
+
+Candidates. The true radar pose T is the predicted pose P composed with an offset
+delta = (t, theta): T = P @ delta, t in metres in P's frame, theta in radians. The map window is
+embedded once, in the frame of an *anchor* pose A (the pose it was fetched at); G = A^-1 P
+= (g, phi) places the prediction in that window. A radar point q (frame T) lies at the anchor-frame
+point R(phi + theta) q + g + s with s = R(phi) t. For each theta the radar embedding is warped once
+(rotation phi + theta, the sub-pixel part of g) and the score over all integer-pixel shifts s is
+the squared Euclidean distance
+
+    D(s, theta) = sum_v w(v) ||e_r(v) - e_m(v + s)||^2
+                = sum w ||e_r||^2 + (w * ||e_m||^2)(s) - 2 sum_c (w e_r,c * e_m,c)(s)
+
+over the radar's disc w, the two correlations computed by FFT (the map-side spectra once per
+scan crop, the map embedding once per window). Distances (mean per disc pixel) become a softmax
+over all candidates; its moments give the offset mean and its full 3x3 covariance, its per-axis
+marginals the classes the training loss scores. Everything is torch and differentiable.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from radar_lidar_loc.errors import BadInputError
+from radar_lidar_loc.geometry import Pose2
+
+
+@dataclass
+class MatcherConfig:
+    """Search grid and image sizes of the matcher.
+
+    resolution_m: metres per pixel of the radar BEV and the map window (both).
+    radar_px: radar BEV width (pixels). fft_px: correlation canvas width (pixels).
+    disc_radius_px: radius of the radar disc that is scored (pixels; beyond it radar is ignored).
+    search_px: translation half-range in pixels per axis (12 px x 0.5 m = +-6 m).
+    rotation_step_deg, rotation_steps: rotation candidates theta = k * step, |k| <= steps.
+    anchor_px: width of the map window embedded once and reused while the vehicle stays in it.
+    reanchor_distance_m, reanchor_yaw_deg: fetch and embed a new window beyond these.
+    """
+
+    resolution_m: float = 0.5
+    radar_px: int = 256
+    fft_px: int = 256
+    disc_radius_px: int = 112
+    search_px: int = 12
+    rotation_step_deg: float = 1.5
+    rotation_steps: int = 4
+    anchor_px: int = 384
+    reanchor_distance_m: float = 16.0
+    reanchor_yaw_deg: float = 20.0
+
+    def __post_init__(self) -> None:
+        if self.resolution_m <= 0:
+            raise BadInputError(f"parameter 'resolution_m' must be > 0, got {self.resolution_m}")
+        if self.search_px < 1 or self.rotation_steps < 0 or self.rotation_step_deg <= 0:
+            raise BadInputError("parameters 'search_px' >= 1, 'rotation_steps' >= 0, 'rotation_step_deg' > 0 needed")
+        if self.disc_radius_px + self.search_px + 2 > self.fft_px // 2:
+            raise BadInputError(
+                f"disc_radius_px ({self.disc_radius_px}) + search_px ({self.search_px}) + 2 must fit in half of "
+                f"fft_px ({self.fft_px}) so the FFT correlation does not wrap around"
+            )
+        if self.disc_radius_px * 2 > self.radar_px:
+            raise BadInputError(f"disc_radius_px {self.disc_radius_px} exceeds half of radar_px {self.radar_px}")
+        margin_m = (self.anchor_px - self.fft_px) / 2 * self.resolution_m
+        if self.anchor_px < self.fft_px or self.reanchor_distance_m >= margin_m:
+            raise BadInputError(
+                f"anchor_px ({self.anchor_px}) must exceed fft_px ({self.fft_px}) by more than "
+                f"2 * reanchor_distance_m / resolution_m ({self.reanchor_distance_m} m)"
+            )
+
+    @property
+    def thetas_rad(self) -> np.ndarray:
+        k = np.arange(-self.rotation_steps, self.rotation_steps + 1)
+        return np.deg2rad(k * self.rotation_step_deg)
+
+    @property
+    def search_m(self) -> float:
+        return self.search_px * self.resolution_m
+
+    @property
+    def search_deg(self) -> float:
+        return self.rotation_steps * self.rotation_step_deg
+
+
+@dataclass
+class CandidatePosterior:
+    """Torch outputs of one batched match (B = batch).
+
+    distances: (B, R, S, S) mean squared embedding distance per candidate (theta, row shift, column shift).
+    prob: same shape, softmax over all candidates of one batch item.
+    offsets: (B, R, S, S, 3) candidate offsets delta = (tx m, ty m, theta rad) in the predicted frame.
+    mean: (B, 3) expected offset; cov: (B, 3, 3) covariance of the offset distribution.
+    marg_theta: (B, R); marg_row, marg_col: (B, S) per-axis marginals over the candidate grid.
+    """
+
+    distances: torch.Tensor
+    prob: torch.Tensor
+    offsets: torch.Tensor
+    mean: torch.Tensor
+    cov: torch.Tensor
+    marg_theta: torch.Tensor
+    marg_row: torch.Tensor
+    marg_col: torch.Tensor
+
+
+def _canvas_coords(n: int, res: float, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Metric coordinates (x, y) of every pixel of an n x n BEV canvas, each (n, n)."""
+    c0 = (n - 1) / 2.0
+    idx = torch.arange(n, dtype=torch.float32, device=device)
+    x = (c0 - idx)[:, None].expand(n, n) * res
+    y = (c0 - idx)[None, :].expand(n, n) * res
+    return x, y
+
+
+def warp_radar(e_radar: torch.Tensor, angles: torch.Tensor, g_frac: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
+    """Place radar embeddings into the correlation canvas rotated and sub-pixel shifted.
+
+    e_radar (B, C, H, W) in the radar frame; angles (B, R) rad (phi + theta); g_frac (B, 2) metres.
+    Output (B, R, C, N, N): out(v) = e_radar(R(angle)^-1 (v - g_frac)), bilinear, zeros outside.
+    """
+    b, c, h, w = e_radar.shape
+    r = angles.shape[1]
+    n, res = cfg.fft_px, cfg.resolution_m
+    vx, vy = _canvas_coords(n, res, e_radar.device)
+    dx = vx[None, None] - g_frac[:, 0, None, None, None]
+    dy = vy[None, None] - g_frac[:, 1, None, None, None]
+    ca, sa = torch.cos(angles)[..., None, None], torch.sin(angles)[..., None, None]
+    qx = ca * dx + sa * dy
+    qy = -sa * dx + ca * dy
+    c0h, c0w = (h - 1) / 2.0, (w - 1) / 2.0
+    rows = c0h - qx / res
+    cols = c0w - qy / res
+    grid = torch.stack([cols / (w - 1) * 2.0 - 1.0, rows / (h - 1) * 2.0 - 1.0], dim=-1).reshape(b * r, n, n, 2)
+    src = e_radar[:, None].expand(b, r, c, h, w).reshape(b * r, c, h, w)
+    out = F.grid_sample(src, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+    return out.reshape(b, r, c, n, n)
+
+
+def disc_mask(g_frac: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
+    """(B, N, N) float mask of the scored radar disc centred at g_frac (metres) in the canvas."""
+    vx, vy = _canvas_coords(cfg.fft_px, cfg.resolution_m, g_frac.device)
+    d2 = (vx[None] - g_frac[:, 0, None, None]) ** 2 + (vy[None] - g_frac[:, 1, None, None]) ** 2
+    return (d2 <= (cfg.disc_radius_px * cfg.resolution_m) ** 2).to(torch.float32)
+
+
+def candidate_distances(e_radar: torch.Tensor, e_map: torch.Tensor, phi: torch.Tensor, g_frac: torch.Tensor,
+                        cfg: MatcherConfig) -> torch.Tensor:
+    """Mean squared embedding distance for every candidate, (B, R, S, S).
+
+    e_radar (B, C, H, W): radar embedding in the predicted radar frame. e_map (B, C, N, N): map
+    embedding in a frame K with K^-1 P = (g_frac, phi); phi (B,) rad, g_frac (B, 2) m. Index
+    [b, j, i, k] is theta_j and canvas shift (row i - K, column k - K), i.e. s = (-(i - K), -(k - K)) * res.
+    """
+    n, kk = cfg.fft_px, cfg.search_px
+    thetas = torch.as_tensor(cfg.thetas_rad, dtype=torch.float32, device=e_radar.device)
+    angles = phi[:, None].to(torch.float32) + thetas[None, :]
+    mask = disc_mask(g_frac, cfg)  # (B, N, N)
+    a = warp_radar(e_radar, angles, g_frac, cfg) * mask[:, None, None]
+    t1 = (a * a).sum(dim=(2, 3, 4))  # (B, R)
+    fa = torch.fft.rfft2(a)
+    fm = torch.fft.rfft2(e_map)[:, None]
+    cross = torch.fft.irfft2((fa.conj() * fm).sum(dim=2), s=(n, n))  # (B, R, N, N)
+    fmsq = torch.fft.rfft2((e_map * e_map).sum(dim=1))
+    fw = torch.fft.rfft2(mask)
+    t2 = torch.fft.irfft2(fw.conj() * fmsq, s=(n, n))  # (B, N, N)
+    idx = torch.arange(-kk, kk + 1, device=e_radar.device) % n
+    cross_w = cross[:, :, idx][:, :, :, idx]
+    t2_w = t2[:, idx][:, :, idx]
+    area = mask.sum(dim=(1, 2)).clamp_min(1.0)
+    d = t1[:, :, None, None] + t2_w[:, None] - 2.0 * cross_w
+    return d / area[:, None, None, None]
+
+
+def candidate_offsets(phi: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
+    """(B, R, S, S, 3) offsets delta = (tx, ty, theta) in the predicted frame for each candidate."""
+    res, kk = cfg.resolution_m, cfg.search_px
+    thetas = torch.as_tensor(cfg.thetas_rad, dtype=torch.float32, device=phi.device)
+    k = torch.arange(-kk, kk + 1, dtype=torch.float32, device=phi.device)
+    sx = (-k * res)[:, None].expand(len(k), len(k))
+    sy = (-k * res)[None, :].expand(len(k), len(k))
+    c, s = torch.cos(phi)[:, None, None], torch.sin(phi)[:, None, None]
+    tx = c * sx + s * sy  # t = R(-phi) s
+    ty = -s * sx + c * sy
+    b, r = phi.shape[0], len(thetas)
+    tx = tx[:, None].expand(b, r, len(k), len(k))
+    ty = ty[:, None].expand(b, r, len(k), len(k))
+    th = thetas[None, :, None, None].expand(b, r, len(k), len(k))
+    return torch.stack([tx, ty, th], dim=-1)
+
+
+def posterior(distances: torch.Tensor, temperature: torch.Tensor | float, phi: torch.Tensor,
+              cfg: MatcherConfig) -> CandidatePosterior:
+    """Softmax of -distance / temperature over all candidates, its moments and marginals."""
+    b = distances.shape[0]
+    logits = -distances / temperature
+    prob = torch.softmax(logits.reshape(b, -1), dim=1).reshape(distances.shape)
+    offsets = candidate_offsets(phi, cfg)
+    p = prob[..., None]
+    mean = (p * offsets).sum(dim=(1, 2, 3))
+    centred = offsets - mean[:, None, None, None, :]
+    cov = torch.einsum("brijk,brijl->bkl", p * centred, centred)
+    return CandidatePosterior(distances, prob, offsets, mean, cov,
+                              prob.sum(dim=(2, 3)), prob.sum(dim=(1, 3)), prob.sum(dim=(1, 2)))
+
+
+# ---------------------------------------------------------------------------------------- embedders
+class LearnedEmbedder:
+    """Embeds BEV images with a `TrackingNet` (inference: eval mode, no grad, channels-last)."""
+
+    name = "shared_embedding"
+
+    def __init__(self, net) -> None:
+        self.net = net.eval().to(memory_format=torch.channels_last)
+        self.temperature = float(net.temperature.detach())
+
+    @torch.inference_mode()
+    def embed(self, image: np.ndarray, kind: str) -> torch.Tensor:
+        """(W, W) float32 image -> (C, W, W) embedding; `kind` is 'radar' or 'map' (same net)."""
+        x = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))[None, None]
+        return self.net(x.contiguous(memory_format=torch.channels_last))[0].contiguous()
+
+
+class RawEmbedder:
+    """The handcrafted baseline: no learning, the images themselves compared by Euclidean distance.
+
+    The radar BEV is scaled so its 99th percentile inside the disc is 1 and clipped (occupancy is
+    0/1); the temperature follows the spread of each scan's distances (`temperature = None`).
+    """
+
+    name = "handcrafted"
+    temperature = None
+
+    def __init__(self, spread_fraction: float = 0.08) -> None:
+        self.spread_fraction = spread_fraction
+
+    def embed(self, image: np.ndarray, kind: str) -> torch.Tensor:
+        img = np.asarray(image, dtype=np.float32)
+        if kind == "radar":
+            scale = float(np.percentile(img, 99)) or 1.0
+            img = np.clip(img / scale, 0.0, 1.0)
+        return torch.from_numpy(np.ascontiguousarray(img))[None]
+
+
+# ---------------------------------------------------------------------------------------- matcher
+@dataclass
+class MatchResult:
+    """One scan matched against the map around a predicted radar pose.
+
+    offset: delta (x m, y m, yaw rad) of the matched radar pose in the predicted radar frame.
+    covariance: (3, 3) of the offset (m^2, m*rad, rad^2). pose: predicted @ offset (map frame).
+    min_distance: smallest mean squared embedding distance; confidence: 1 - normalised entropy of
+    the candidate distribution (0 = flat, 1 = one candidate); at_edge: the mean lies in the outer
+    tenth of the search range (the true offset may be outside it); runtime_ms: wall time of match.
+    """
+
+    offset: np.ndarray
+    covariance: np.ndarray
+    pose: Pose2
+    min_distance: float
+    confidence: float
+    at_edge: bool
+    runtime_ms: float
+
+
+class Matcher:
+    """Online matcher: keeps one embedded map window (the anchor) and matches scans against it."""
+
+    def __init__(self, embedder, cfg: MatcherConfig | None = None) -> None:
+        self.embedder = embedder
+        self.cfg = cfg or MatcherConfig()
+        self.anchor: Pose2 | None = None
+        self._e_map: torch.Tensor | None = None
+        self.windows_embedded = 0
+
+    def has_map(self) -> bool:
+        return self._e_map is not None
+
+    def needs_map(self, predicted: Pose2) -> bool:
+        """True when there is no window or `predicted` (radar pose, map frame) left the anchor's reach."""
+        if self.anchor is None:
+            return True
+        g = self.anchor.inverse() @ predicted
+        return (max(abs(g.x), abs(g.y)) > self.cfg.reanchor_distance_m
+                or abs(math.degrees(g.yaw)) > self.cfg.reanchor_yaw_deg)
+
+    def set_map(self, window: np.ndarray, anchor: Pose2) -> None:
+        """Embed a map window (anchor_px square, BEV convention, centred at `anchor`, map frame)."""
+        window = np.asarray(window, dtype=np.float32)
+        a = self.cfg.anchor_px
+        if window.shape != (a, a):
+            raise BadInputError(f"map window must be {a} x {a} pixels at {self.cfg.resolution_m} m, got {window.shape}")
+        if not np.all(np.isfinite(window)):
+            raise BadInputError("map window contains NaN or infinite values")
+        self._e_map = self.embedder.embed(window, "map")
+        self.anchor = anchor
+        self.windows_embedded += 1
+
+    def clear_map(self) -> None:
+        self._e_map = None
+        self.anchor = None
+
+    def match(self, radar_bev: np.ndarray, predicted: Pose2) -> MatchResult:
+        """Match a radar BEV (radar_px square, radar frame) around `predicted` (radar pose, map frame)."""
+        t0 = time.perf_counter()
+        cfg = self.cfg
+        if self._e_map is None or self.anchor is None:
+            raise BadInputError("matcher has no map window: call set_map first")
+        bev = np.asarray(radar_bev, dtype=np.float32)
+        if bev.shape != (cfg.radar_px, cfg.radar_px):
+            raise BadInputError(f"radar BEV must be {cfg.radar_px} x {cfg.radar_px}, got {bev.shape}")
+        g = self.anchor.inverse() @ predicted
+        res, n, a = cfg.resolution_m, cfg.fft_px, cfg.anchor_px
+        i_r, i_c = int(round(-g.x / res)), int(round(-g.y / res))
+        m0r, m0c = (a - n) // 2 + i_r, (a - n) // 2 + i_c
+        if not (0 <= m0r <= a - n and 0 <= m0c <= a - n):
+            raise BadInputError(f"predicted pose is {g.x:.1f}, {g.y:.1f} m from the map window centre: outside the window")
+        g_frac = torch.tensor([[g.x + i_r * res, g.y + i_c * res]], dtype=torch.float32)
+        phi = torch.tensor([g.yaw], dtype=torch.float32)
+        with torch.inference_mode():
+            e_r = self.embedder.embed(bev, "radar")[None]
+            crop = self._e_map[:, m0r:m0r + n, m0c:m0c + n][None]
+            d = candidate_distances(e_r, crop, phi, g_frac, cfg)
+            temp = self.embedder.temperature
+            if temp is None:  # handcrafted: scale by this scan's own spread of distances
+                flat = d.reshape(-1)
+                temp = max(float(self.embedder.spread_fraction * (flat.median() - flat.min())), 1e-9)
+            post = posterior(d, temp, phi, cfg)
+        mean = post.mean[0].double().numpy()
+        cov = post.cov[0].double().numpy()
+        # A candidate grid cannot resolve below its own spacing: floor the variances accordingly.
+        floor = np.diag([(res ** 2) / 12.0, (res ** 2) / 12.0, math.radians(cfg.rotation_step_deg) ** 2 / 12.0])
+        cov = 0.5 * (cov + cov.T) + floor
+        p = post.prob.reshape(-1).double()
+        entropy = float(-(p * torch.log(p.clamp_min(1e-30))).sum())
+        confidence = 1.0 - entropy / math.log(p.numel())
+        edge = (max(abs(mean[0]), abs(mean[1])) > 0.9 * cfg.search_m
+                or abs(math.degrees(mean[2])) > 0.9 * cfg.search_deg)
+        offset = Pose2(float(mean[0]), float(mean[1]), float(mean[2]))
+        return MatchResult(mean, cov, predicted @ offset, float(d.min()), confidence, edge,
+                           (time.perf_counter() - t0) * 1000.0)

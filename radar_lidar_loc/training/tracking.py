@@ -1,0 +1,210 @@
+"""Training of the tracking net on simulated (radar scan, map window) pairs.
+
+A pair: a road pose T from `SampleGenerator.random_road_pose`, the simulated radar scan there
+(with a random speed, de-skewed with that velocity as the localizer does), and the map window
+around a predicted pose P = T @ delta^-1 with delta drawn uniformly over the candidate range. As
+in the online matcher, the window is fetched at an anchor A whose relative pose G = A^-1 P has a
+random yaw phi (the localizer reuses one embedded window while the heading changes) and a
+sub-pixel shift. Loss (the paper's): L1 = cross entropy of the matcher's per-axis marginals
+(rows, columns, rotations) against the true offset's classes (two-hot between the neighbouring
+classes, so sub-pixel offsets are learned), plus alpha * L2, the squared error of the expected
+offset (metres and degrees).
+
+Seeds: training worlds use `train_seeds` (default 1..12 per preset); evaluation uses seeds
+>= 1000 (docs/tracking.md), which training refuses.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from radar_lidar_loc.errors import BadInputError
+from radar_lidar_loc.geometry import Pose2
+from radar_lidar_loc.nn.tracking_net import TrackingNet, TrackingNetSpec
+from radar_lidar_loc.tracking.bev import radar_bev
+from radar_lidar_loc.tracking.matcher import MatcherConfig, candidate_distances, posterior
+
+EVAL_SEED_MIN = 1000
+
+
+@dataclass
+class TrackingTrainConfig:
+    """Hyper-parameters of `rll train tracking` (defaults: the shipped weights' recipe)."""
+
+    presets: list[str] = field(default_factory=lambda: ["urban", "riverside", "campus"])
+    train_seeds: list[int] = field(default_factory=lambda: list(range(1, 13)))
+    val_seeds: list[int] = field(default_factory=lambda: [900, 901])
+    train_pairs: int = 720
+    val_pairs: int = 72
+    epochs: int = 5
+    batch: int = 4
+    lr: float = 2e-3
+    lr_decay: float = 0.8
+    alpha: float = 0.5
+    max_speed_mps: float = 12.0
+    max_anchor_yaw_deg: float = 20.0
+    offset_fraction: float = 0.92
+    sample_seed: int = 0
+    spec: TrackingNetSpec = field(default_factory=TrackingNetSpec)
+    matcher: MatcherConfig = field(default_factory=MatcherConfig)
+
+    def __post_init__(self) -> None:
+        bad = [s for s in list(self.train_seeds) + list(self.val_seeds) if s >= EVAL_SEED_MIN]
+        if bad:
+            raise BadInputError(f"seeds {bad} are evaluation seeds (>= {EVAL_SEED_MIN}): never train on them")
+        if set(self.train_seeds) & set(self.val_seeds):
+            raise BadInputError("train_seeds and val_seeds overlap")
+        if self.train_pairs < self.batch or self.val_pairs < 1 or self.epochs < 1 or self.batch < 1:
+            raise BadInputError("train_pairs >= batch >= 1, val_pairs >= 1 and epochs >= 1 are needed")
+
+
+@dataclass
+class PairSet:
+    """Pairs in memory: radar (N, W, W) and map (N, N, N) float16 images, phi (N,), g_frac (N, 2), delta (N, 3)."""
+
+    radar: np.ndarray
+    maps: np.ndarray
+    phi: np.ndarray
+    g_frac: np.ndarray
+    delta: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.phi)
+
+    def batch(self, idx: np.ndarray) -> tuple[torch.Tensor, ...]:
+        return (torch.from_numpy(self.radar[idx].astype(np.float32))[:, None],
+                torch.from_numpy(self.maps[idx].astype(np.float32))[:, None],
+                torch.from_numpy(self.phi[idx].astype(np.float32)),
+                torch.from_numpy(self.g_frac[idx].astype(np.float32)),
+                torch.from_numpy(self.delta[idx].astype(np.float32)))
+
+
+def make_pairs(generators: list, n: int, cfg: TrackingTrainConfig, rng: np.random.Generator, progress=None) -> PairSet:
+    """Sample n pairs round-robin over `generators` (objects with the SampleGenerator API).
+
+    `radar_scan(pose, velocity)` is given the radar pose in the map frame and its velocity
+    (vx, vy m/s, wz rad/s, radar frame); `map_window(pose, size_px, resolution_m)` the anchor pose.
+    """
+    m = cfg.matcher
+    w, nn_ = m.radar_px, m.fft_px
+    radar = np.zeros((n, w, w), np.float16)
+    maps = np.zeros((n, nn_, nn_), np.float16)
+    phi = np.zeros(n)
+    g_frac = np.zeros((n, 2))
+    delta = np.zeros((n, 3))
+    lim_t = cfg.offset_fraction * m.search_m
+    lim_r = cfg.offset_fraction * math.radians(m.search_deg)
+    for i in range(n):
+        gen = generators[i % len(generators)]
+        truth = gen.random_road_pose(rng)
+        speed = rng.uniform(0.0, cfg.max_speed_mps)
+        velocity = (speed, 0.0, rng.normal(0.0, 0.1) * min(1.0, speed / 3.0))
+        scan = gen.radar_scan(truth, velocity)
+        # De-skew with a slightly wrong velocity, as the localizer's estimate is.
+        est = (velocity[0] + rng.normal(0, 0.3), rng.normal(0, 0.1), velocity[2] + rng.normal(0, 0.01))
+        radar[i] = radar_bev(scan, m.resolution_m, w, est)
+        d = Pose2(rng.uniform(-lim_t, lim_t), rng.uniform(-lim_t, lim_t), rng.uniform(-lim_r, lim_r))
+        predicted = truth @ d.inverse()
+        yaw = math.radians(rng.uniform(-cfg.max_anchor_yaw_deg, cfg.max_anchor_yaw_deg)) if rng.random() < 0.6 else 0.0
+        g = Pose2(rng.uniform(-0.5, 0.5) * m.resolution_m, rng.uniform(-0.5, 0.5) * m.resolution_m, yaw)
+        anchor = predicted @ g.inverse()
+        maps[i] = gen.map_window(anchor, nn_, m.resolution_m)
+        phi[i], g_frac[i] = g.yaw, (g.x, g.y)
+        delta[i] = d.as_array()
+        if progress is not None:
+            progress.update(1)
+    return PairSet(radar, maps, phi, g_frac, delta)
+
+
+def _two_hot(value: torch.Tensor, n: int) -> torch.Tensor:
+    """(B,) continuous class positions -> (B, n) targets split between the two nearest classes."""
+    v = value.clamp(0.0, n - 1.0)
+    lo = v.floor().long().clamp(max=n - 2) if n > 1 else v.floor().long()
+    frac = v - lo.float()
+    out = torch.zeros(value.shape[0], n)
+    out.scatter_(1, lo[:, None], (1.0 - frac)[:, None])
+    if n > 1:
+        out.scatter_add_(1, (lo + 1)[:, None], frac[:, None])
+    return out
+
+
+def batch_loss(net: TrackingNet, radar, maps, phi, g_frac, delta, cfg: TrackingTrainConfig):
+    """(loss, L1, L2, expected offsets (B, 3)) for one batch; differentiable in the net."""
+    m = cfg.matcher
+    emb = net(torch.cat([radar, maps], dim=0))
+    e_r, e_m = emb[: len(radar)], emb[len(radar):]
+    d = candidate_distances(e_r, e_m, phi, g_frac, m)
+    post = posterior(d, net.temperature, phi, m)
+    # Classes: s = R(phi) t (anchor-frame shift); row index i = -s_x/res + K, column k = -s_y/res + K.
+    c, s = torch.cos(phi), torch.sin(phi)
+    sx = c * delta[:, 0] - s * delta[:, 1]
+    sy = s * delta[:, 0] + c * delta[:, 1]
+    k = m.search_px
+    n_s = 2 * k + 1
+    t_row = _two_hot(-sx / m.resolution_m + k, n_s)
+    t_col = _two_hot(-sy / m.resolution_m + k, n_s)
+    t_th = _two_hot(delta[:, 2] / math.radians(m.rotation_step_deg) + m.rotation_steps, 2 * m.rotation_steps + 1)
+    eps = 1e-9
+    l1 = -((t_row * (post.marg_row + eps).log()).sum(1) + (t_col * (post.marg_col + eps).log()).sum(1)
+           + (t_th * (post.marg_theta + eps).log()).sum(1)).mean()
+    err = post.mean - delta
+    l2 = (err[:, 0] ** 2 + err[:, 1] ** 2 + torch.rad2deg(err[:, 2]) ** 2).mean()
+    return l1 + cfg.alpha * l2, l1, l2, post.mean
+
+
+def evaluate(net: TrackingNet, pairs: PairSet, cfg: TrackingTrainConfig) -> dict:
+    """Validation RMSE of the expected offset: translation (m) and rotation (deg)."""
+    net.eval()
+    errs = []
+    with torch.no_grad():
+        for start in range(0, len(pairs), cfg.batch):
+            idx = np.arange(start, min(start + cfg.batch, len(pairs)))
+            radar, maps, phi, g, delta = pairs.batch(idx)
+            _, _, _, mean = batch_loss(net, radar, maps, phi, g, delta, cfg)
+            errs.append((mean - delta).numpy())
+    net.train()
+    e = np.concatenate(errs)
+    return {"rmse_translation_m": float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))),
+            "rmse_rotation_deg": float(np.degrees(np.sqrt(np.mean(e[:, 2] ** 2))))}
+
+
+def train(net: TrackingNet, train_set: PairSet, val_set: PairSet, cfg: TrackingTrainConfig,
+          progress_factory=None, log=print) -> dict:
+    """Adam over `epochs`; returns the history (per-step losses, per-epoch validation RMSE)."""
+    torch.manual_seed(cfg.sample_seed)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
+    rng = np.random.default_rng(cfg.sample_seed + 1)
+    history: dict = {"step_loss": [], "step_l1": [], "step_l2": [], "val": [evaluate(net, val_set, cfg)]}
+    log(f"epoch 0: validation {history['val'][0]}")
+    net.train()
+    for epoch in range(1, cfg.epochs + 1):
+        t0 = time.perf_counter()
+        order = rng.permutation(len(train_set))
+        steps = len(order) // cfg.batch
+        bar = progress_factory(steps, f"epoch {epoch}/{cfg.epochs}") if progress_factory else None
+        for b in range(steps):
+            batch = train_set.batch(order[b * cfg.batch:(b + 1) * cfg.batch])
+            loss, l1, l2, _ = batch_loss(net, *batch, cfg)
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
+            opt.step()
+            history["step_loss"].append(float(loss))
+            history["step_l1"].append(float(l1))
+            history["step_l2"].append(float(l2))
+            if bar is not None:
+                bar.set_postfix(loss=f"{float(loss):.3f}")
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+        sched.step()
+        val = evaluate(net, val_set, cfg)
+        history["val"].append(val)
+        log(f"epoch {epoch}: validation {val}, {time.perf_counter() - t0:.0f} s")
+    return history

@@ -1,0 +1,68 @@
+"""Shared test fixtures: paths to the real data, an isolated ROS 2 environment per test."""
+
+from __future__ import annotations
+
+import os
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+OXFORD_DIR = REPO.parent / "shared" / "data" / "oxford-radar-sample"
+TOOLS = Path(__file__).resolve().parent / "tools"
+
+
+def oxford_scan_paths() -> list[Path]:
+    paths = sorted((OXFORD_DIR / "radar").glob("*.png"))
+    if not paths:
+        pytest.fail(f"real Oxford radar sample missing at {OXFORD_DIR}: the tests read it from ../shared")
+    return paths
+
+
+@pytest.fixture
+def ros_env() -> dict[str, str]:
+    """Environment for ROS processes of one test: loopback only, a domain of the test's own."""
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(random.randint(1, 100))
+    # Radar scans are 1.5 MB: the profile gives Fast DDS shared memory big enough for them.
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(REPO / "config" / "fastdds_large_messages.xml")
+    env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("RLL_TORCH_THREADS", "1")
+    return env
+
+
+class Processes:
+    """Starts processes for one test and always stops them (terminate, then kill)."""
+
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, args: list[str], env: dict[str, str], **kw) -> subprocess.Popen:
+        p = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+        self.procs.append(p)
+        return p
+
+    def python(self, script_and_args: list[str], env: dict[str, str], **kw) -> subprocess.Popen:
+        return self.start([sys.executable, *script_and_args], env, **kw)
+
+    def stop_all(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@pytest.fixture
+def processes():
+    procs = Processes()
+    yield procs
+    procs.stop_all()

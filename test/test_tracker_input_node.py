@@ -1,0 +1,51 @@
+"""The tracker node in its own process: real scans counted, bad messages rejected, node alive."""
+
+import json
+import sys
+import time
+
+from conftest import OXFORD_DIR, TOOLS
+
+
+def _last_tracker_status(path):
+    status = None
+    for line in path.read_text().splitlines():
+        for st in json.loads(line)["status"]:
+            if st["name"].startswith("tracker"):
+                status = {kv["key"]: kv["value"] for kv in st["values"]}
+                status["_message"] = st["message"]
+    return status
+
+
+def test_tracker_counts_good_and_rejects_bad_scans(tmp_path, ros_env, processes):
+    tracker = processes.python(["-m", "radar_lidar_loc.ros.tracker_node"], ros_env)
+    diag_out = tmp_path / "diag.jsonl"
+    # Stop listening once the tracker has counted all 6 bad messages.
+    listener = processes.python([str(TOOLS / "echo.py"), "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray",
+                                 str(diag_out), "--timeout", "90", "--until-contains",
+                                 '"key": "scans_rejected", "value": "6"'], ros_env)
+    pub = processes.python([str(TOOLS / "publish_radar.py"), str(OXFORD_DIR / "radar"), "--bad", "--rate", "6",
+                            "--compressed", "2"], ros_env)
+    out, _ = pub.communicate(timeout=90)
+    sent = json.loads(out.strip().splitlines()[-1])
+    assert sent == {"good": 11, "bad": 6, "compressed": 2}
+    listener.wait(timeout=90)
+    time.sleep(0.2)
+    status = _last_tracker_status(diag_out)
+    assert status is not None, "no diagnostics from the tracker"
+    assert status["scans_received"] == "13", status  # 11 Image + 2 CompressedImage
+    assert status["scans_rejected"] == "6", status
+    assert tracker.poll() is None, "tracker died"
+    tracker.terminate()
+    log, _ = tracker.communicate(timeout=20)
+    for needle in ("encoding 'rgb8'", "went backwards", "zero size", "truncated"):
+        assert needle in log, f"no log line naming '{needle}':\n{log}"
+
+
+def test_tracker_refuses_bad_parameter_at_start(ros_env, processes):
+    p = processes.python(["-m", "radar_lidar_loc.ros.tracker_node", "--ros-args", "-p", "radar.layout:=velodyne"],
+                         ros_env)
+    out, _ = p.communicate(timeout=60)
+    assert p.returncode == 1
+    assert "radar layout 'velodyne' is unknown" in out
+    assert sys.executable
