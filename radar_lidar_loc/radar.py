@@ -179,20 +179,57 @@ class PolarScan:
         Path(path).write_bytes(buf.tobytes())
 
     # ------------------------------------------------------------------ images
-    def to_cartesian(self, resolution_m: float, width_px: int) -> np.ndarray:
+    def to_cartesian(self, resolution_m: float, width_px: int,
+                     velocity: tuple[float, float, float] | None = None) -> np.ndarray:
         """Cartesian BEV image (W, W) float32 in the radar frame.
 
         Row 0 = forward (+x), column 0 = left (+y), the sensor at the centre; sampled exactly as
         the Oxford SDK's `radar_polar_to_cartesian` with crossover interpolation (bilinear,
         wrap-around across 0/360 degrees). Pixels beyond the last range bin are 0.
+
+        `velocity` = (vx, vy, yaw_rate) of the radar during the sweep (m/s, m/s, rad/s, radar
+        frame) motion-compensates the image to the reference time `stamp_us` (see
+        `motion_compensated`); the maps are then computed per scan (about a millisecond per
+        10^4 pixels) instead of cached.
         """
         if resolution_m <= 0 or width_px <= 0:
             raise BadInputError(f"to_cartesian needs resolution_m > 0 and width_px > 0, got {resolution_m}, {width_px}")
         az = self.azimuths_cw_rad
-        map_u, map_v = _cartesian_maps(float(resolution_m), int(width_px), float(self.range_resolution_m),
-                                       float(az[0]), float(az[1] - az[0]))
         padded = np.concatenate([self.intensities[-1:], self.intensities, self.intensities[:1]], axis=0)
+        if velocity is None:
+            map_u, map_v = _cartesian_maps(float(resolution_m), int(width_px), float(self.range_resolution_m),
+                                           float(az[0]), float(az[1] - az[0]))
+        else:
+            c0 = (width_px - 1) / 2.0
+            idx = (c0 - np.arange(width_px, dtype=np.float32)) * np.float32(resolution_m)
+            px, py = np.meshgrid(idx, idx, indexing="ij")  # x from rows, y from columns (BEV convention)
+            map_u, map_v = self._polar_source(px, py, *velocity)
         return cv2.remap(padded, map_u, map_v, cv2.INTER_LINEAR)
+
+    def _polar_source(self, px: np.ndarray, py: np.ndarray, vx: float, vy: float,
+                      yaw_rate: float) -> tuple[np.ndarray, np.ndarray]:
+        """remap coordinates (range index, padded row index) in this scan of points (px, py) given
+        in the radar frame at the reference time, for a radar moving at constant velocity.
+
+        The azimuth that saw a point is found from its bearing, the sensor pose at that azimuth's
+        time from the velocity, and the point re-expressed in that pose (one fixed-point step:
+        the error is second order in the sweep's small motion).
+        """
+        a = len(self.timestamps_us)
+        t_rel = ((self.timestamps_us - self.stamp_us) * 1e-6).astype(np.float32)  # s, per azimuth
+        az_cw = self.azimuths_cw_rad
+        step = np.float32(az_cw[1] - az_cw[0])
+        two_pi = np.float32(2.0 * np.pi)
+        row = np.mod(np.mod(-np.arctan2(py, px), two_pi) - np.float32(az_cw[0]), two_pi) / step
+        t = np.interp(row.ravel(), np.arange(a, dtype=np.float32), t_rel).astype(np.float32).reshape(row.shape)
+        qx, qy = px - np.float32(vx) * t, py - np.float32(vy) * t
+        dth = np.float32(-yaw_rate) * t
+        c, s = np.cos(dth), np.sin(dth)
+        sx, sy = c * qx - s * qy, s * qx + c * qy
+        row = np.mod(np.mod(-np.arctan2(sy, sx), two_pi) - np.float32(az_cw[0]), two_pi) / step
+        rr = np.float32(self.range_resolution_m)
+        map_u = (np.hypot(sx, sy) - rr / 2) / rr
+        return map_u.astype(np.float32), (row + 1.0).astype(np.float32)
 
     def motion_compensated(self, vx: float, vy: float, yaw_rate: float) -> PolarScan:
         """The scan as if every azimuth had been measured at the reference time `stamp_us`.
@@ -202,34 +239,16 @@ class PolarScan:
             yaw_rate: counter-clockwise rotation rate (rad/s).
 
         Assumes constant velocity over the sweep. Each output cell (azimuth row i, range bin k) is
-        the point at that range and azimuth in the radar frame at the reference time; it is found
-        in the sensor frame of the azimuth that saw it (one fixed-point step, exact to second
-        order for the small motion of one sweep) and sampled bilinearly. All timestamps of the
-        result equal `stamp_us`.
+        the point at that range and azimuth in the radar frame at the reference time, sampled
+        bilinearly from the azimuth that saw it. All timestamps of the result equal `stamp_us`.
+        For a Cartesian image, `to_cartesian(..., velocity=...)` does the same on fewer pixels.
         """
         a, b = self.intensities.shape
-        t_rel = (self.timestamps_us - self.stamp_us).astype(np.float64) * 1e-6  # s, per azimuth
-        az_cw = self.azimuths_cw_rad
-        ranges = (np.arange(b) + 0.5) * self.range_resolution_m
-        # Point in the reference frame (REP-103: azimuth = -clockwise angle).
-        ang = -az_cw[:, None]
+        ranges = ((np.arange(b) + 0.5) * self.range_resolution_m).astype(np.float32)
+        ang = (-self.azimuths_cw_rad).astype(np.float32)[:, None]
         px = ranges[None, :] * np.cos(ang)
         py = ranges[None, :] * np.sin(ang)
-        row_f = np.broadcast_to(np.arange(a, dtype=np.float64)[:, None], (a, b))
-        step = az_cw[1] - az_cw[0]
-        for _ in range(2):
-            # Time at which the sensor looked towards this point, from the current row estimate.
-            t = np.interp(row_f, np.arange(a), t_rel)
-            dth = yaw_rate * t
-            # Sensor pose at t relative to reference: (vx t, vy t, dth); bring the point into it.
-            qx, qy = px - vx * t, py - vy * t
-            c, s = np.cos(-dth), np.sin(-dth)
-            sx, sy = c * qx - s * qy, s * qx + c * qy
-            src_cw = np.mod(-np.arctan2(sy, sx), 2.0 * np.pi)
-            row_f = np.mod(src_cw - az_cw[0], 2.0 * np.pi) / step
-        src_r = np.hypot(sx, sy)
-        map_u = ((src_r - self.range_resolution_m / 2.0) / self.range_resolution_m).astype(np.float32)
-        map_v = (row_f + 1.0).astype(np.float32)
+        map_u, map_v = self._polar_source(px, py, vx, vy, yaw_rate)
         padded = np.concatenate([self.intensities[-1:], self.intensities, self.intensities[:1]], axis=0)
         out = cv2.remap(padded, map_u, map_v, cv2.INTER_LINEAR)
         return PolarScan(out, np.full(a, self.stamp_us, dtype=np.int64), self.encoder_values.copy(),
@@ -246,15 +265,15 @@ class PolarScan:
                 f"to_ring_sector needs positive rings, sectors, max_range_m; got {rings}, {sectors}, {max_range_m}")
         a, b = self.intensities.shape
         n_bins = min(b, int(round(max_range_m / self.range_resolution_m)))
-        ring_of_bin = np.minimum((np.arange(n_bins) * rings) // n_bins, rings - 1)
-        per_ring = np.zeros((a, rings), dtype=np.float64)
-        np.add.at(per_ring.T, ring_of_bin, self.intensities[:, :n_bins].T)
-        per_ring /= np.bincount(ring_of_bin, minlength=rings)[None, :]
+        ring_starts = -(-np.arange(rings) * n_bins // rings)  # first bin of each ring (ceil division)
+        per_ring = np.add.reduceat(self.intensities[:, :n_bins], ring_starts, axis=1, dtype=np.float64)
+        per_ring /= np.diff(np.append(ring_starts, n_bins))[None, :]
         # Integer arithmetic on encoder counts: exact at sector boundaries.
         sector_of_row = (self.encoder_values.astype(np.int64) * sectors // self.encoder_size) % sectors
-        out = np.zeros((sectors, rings), dtype=np.float64)
-        np.add.at(out, sector_of_row, per_ring)
-        counts = np.bincount(sector_of_row, minlength=sectors).astype(np.float64)
+        onehot = np.zeros((sectors, a))
+        onehot[sector_of_row, np.arange(a)] = 1.0
+        out = onehot @ per_ring
+        counts = onehot.sum(axis=1)
         filled = counts > 0
         out[filled] /= counts[filled, None]
         if not filled.all():

@@ -177,7 +177,10 @@ def test_corrupt_tile_raises_naming_it_or_reads_as_unknown(tmp_path, field_map):
     assert not known.any() and "x0_y0" in store.bad_tiles
     g = store.occupancy_grid_window(10.0, 5.0, 20.0, 0.25, on_bad_tile="unknown")
     assert g.bad_tiles == ["x0_y0"]
-    assert (g.data[:, :40] == -1).all() and (g.data[:, 40:] >= 0).all()
+    # Origin (0, -5): the bad tile (x 0..10, y 0..10) is columns 0..40, rows 20..60; the rest is known.
+    bad = np.zeros(g.data.shape, bool)
+    bad[20:60, :40] = True
+    assert (g.data[bad] == -1).all() and (g.data[~bad] >= 0).all()
     lenient = MapStore(m, bad_tiles="unknown")
     assert lenient.full_map(1.0).bad_tiles == ["x0_y0"]
 

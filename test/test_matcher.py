@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from tracking_fixtures import make_world, radar_scan, window
 
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
@@ -17,7 +18,6 @@ from radar_lidar_loc.tracking.matcher import (
     candidate_distances,
     posterior,
 )
-from tracking_fixtures import make_world, radar_scan, window
 
 
 @pytest.fixture(scope="module")

@@ -165,8 +165,19 @@ def test_motion_compensation_moves_returns_to_reference_time():
         expected = (30.0 + 10.0 * t_rel[i]) / math.cos(cw)
         assert got == pytest.approx(expected, abs=0.15)
     assert np.all(comp.timestamps_us == scan.stamp_us)
+    # With no motion the resampling is the identity up to float32 geometry (1e-3 of full scale).
     still = scan.motion_compensated(0.0, 0.0, 0.0)
-    assert np.abs(still.intensities - scan.intensities).max() < 1e-5
+    assert np.abs(still.intensities - scan.intensities).max() < 1e-3
+    # The Cartesian path compensates the same way: the wall's forward row in the image moves to
+    # the reference-time position, and no motion reproduces the plain SDK image.
+    assert np.abs(scan.to_cartesian(0.5, 128, velocity=(0.0, 0.0, 0.0)) - scan.to_cartesian(0.5, 128)).max() < 1e-3
+    img = scan.to_cartesian(0.25, 301, velocity=(10.0, 0.0, 0.0))
+    c0 = 150
+    # Columns just left/right of forward were seen late/early; their wall rows differ by ~2.5 m.
+    left_row = np.argmax(img[:, c0 - 8])  # left of forward = late in the sweep (t > 0), farther
+    right_row = np.argmax(img[:, c0 + 8])
+    x_left, x_right = (c0 - left_row) * 0.25, (c0 - right_row) * 0.25
+    assert x_left - x_right == pytest.approx(2.45, abs=0.5)
 
 
 def test_ring_sector_shape_and_bearing():

@@ -47,7 +47,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--presets", default="urban,riverside,campus", help="comma-separated world presets")
     p.add_argument("--seeds", type=_seeds, default=None, help="training world seeds, e.g. 1-8 (all < 1000)")
     p.add_argument("--val-seed", type=int, default=None, help="validation world seed (< 1000, not a training seed)")
-    p.add_argument("--places-per-world", type=int, default=None, help="training places per (preset, seed)")
+    p.add_argument("--routes-per-world", type=int, default=None, help="training routes (~30 places each) per world")
+    p.add_argument("--workers", type=int, default=None, help="sample-rendering processes (default 2, niced)")
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--batch-places", type=int, default=None)
     p.add_argument("--lr", type=float, default=None)
@@ -66,7 +67,8 @@ def _config(args):
     if not presets:
         raise BadInputError("--presets is empty: name at least one of urban, riverside, campus")
     over["presets"] = presets
-    for name, attr in (("seeds", "train_seeds"), ("val_seed", "val_seed"), ("places_per_world", "places_per_world"),
+    for name, attr in (("seeds", "train_seeds"), ("val_seed", "val_seed"), ("routes_per_world", "routes_per_world"),
+                       ("workers", "workers"),
                        ("epochs", "epochs"), ("batch_places", "batch_places"), ("lr", "lr"), ("margin", "margin")):
         v = getattr(args, name)
         if v is not None:
@@ -74,8 +76,8 @@ def _config(args):
     cfg = replace(cfg, **over)
     if cfg.val_seed in cfg.train_seeds:
         raise BadInputError(f"--val-seed {cfg.val_seed} is also a training seed: pick another")
-    if cfg.epochs < 1 or cfg.places_per_world < 1:
-        raise BadInputError("--epochs and --places-per-world must be >= 1")
+    if cfg.epochs < 1 or cfg.routes_per_world < 1 or cfg.workers < 1:
+        raise BadInputError("--epochs, --routes-per-world and --workers must be >= 1")
     return cfg
 
 
@@ -88,25 +90,49 @@ def _git_commit() -> str:
         return "unknown"
 
 
-def _world_samples(preset: str, seed: int, n: int, cfg, world_id: int, cache_dir: Path, bar):
+def _cache_file(cache_dir: Path, preset: str, seed: int, routes: int, cfg) -> Path:
     from dataclasses import asdict
 
-    from radar_lidar_loc.training.place_recognition import PlaceSamples, generate_places
+    blob = json.dumps([preset, seed, routes, asdict(cfg.samples), 2], sort_keys=True).encode()
+    return cache_dir / f"places_{preset}_{seed}_{routes}_{hashlib.sha256(blob).hexdigest()[:12]}.npz"
 
-    blob = json.dumps([preset, seed, n, asdict(cfg.samples), 1], sort_keys=True).encode()
-    key = hashlib.sha256(blob).hexdigest()[:12]
-    path = cache_dir / f"places_{preset}_{seed}_{n}_{key}.npz"
-    if path.is_file():
-        try:
-            s = PlaceSamples.load(path)
-            bar.update(n)
-            s.world[:] = world_id
-            return s
-        except (OSError, ValueError, KeyError):
-            path.unlink(missing_ok=True)
-    s = generate_places(preset, seed, n, cfg.samples, world_id, progress=bar)
-    s.save(path)
-    return s
+
+def _render_world(job) -> str:
+    """Worker: render one world's places into its cache file (niced: the machine is shared)."""
+    from radar_lidar_loc.training.place_recognition import generate_places
+
+    preset, seed, routes, cfg, path = job
+    try:
+        os.nice(10)
+    except OSError:
+        pass
+    generate_places(preset, seed, routes, cfg.samples, 0).save(Path(path))
+    return str(path)
+
+
+def _load_worlds(jobs, cfg, cache_dir: Path):
+    """Place samples of every (preset, seed, routes) job: from the cache, or rendered in parallel."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from tqdm import tqdm
+
+    from radar_lidar_loc.training.place_recognition import PlaceSamples
+
+    paths = [_cache_file(cache_dir, p, s, r, cfg) for p, s, r in jobs]
+    todo = [(p, s, r, cfg, str(path)) for (p, s, r), path in zip(jobs, paths, strict=True) if not path.is_file()]
+    with tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="rendering worlds", unit="world",
+              file=sys.stderr) as bar:
+        if todo:
+            with ProcessPoolExecutor(max_workers=min(cfg.workers, len(todo))) as pool:
+                for _ in pool.map(_render_world, todo):
+                    bar.update(1)
+    out = []
+    for wid, path in enumerate(paths):
+        s = PlaceSamples.load(path)
+        s.world[:] = wid
+        s.route[:] = wid * 100 + (s.route % 100)
+        out.append(s)
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -124,15 +150,11 @@ def run(args: argparse.Namespace) -> int:
     cache_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     worlds = [(p, s) for p in cfg.presets for s in cfg.train_seeds]
-    total = len(worlds) * cfg.places_per_world + len(cfg.presets) * cfg.val_places_per_world
-    parts, vparts = [], []
-    with tqdm(total=total, desc="rendering samples", unit="place", file=sys.stderr) as bar:
-        for wid, (preset, seed) in enumerate(worlds):
-            parts.append(_world_samples(preset, seed, cfg.places_per_world, cfg, wid, cache_dir, bar))
-        for k, preset in enumerate(cfg.presets):
-            vparts.append(_world_samples(preset, cfg.val_seed, cfg.val_places_per_world, cfg, 10_000 + k,
-                                         cache_dir, bar))
-    train_set, val_set = tp.PlaceSamples.concat(parts), tp.PlaceSamples.concat(vparts)
+    jobs = [(p, s, cfg.routes_per_world) for p, s in worlds] + [(p, cfg.val_seed, cfg.val_routes_per_world)
+                                                                for p in cfg.presets]
+    parts = _load_worlds(jobs, cfg, cache_dir)
+    train_set = tp.PlaceSamples.concat(parts[:len(worlds)])
+    val_set = tp.PlaceSamples.concat(parts[len(worlds):])
     t_samples = time.perf_counter() - t_start
     print(f"samples: {len(train_set)} training places from {len(worlds)} worlds, {len(val_set)} validation "
           f"places ({t_samples:.0f} s)", file=sys.stderr)

@@ -51,7 +51,7 @@ class RadarModelParams:
                                                                  0.4, 1.2, 2.5, 5.0])
     sample_step_bins: int = 6  # ray-march step in range bins
     range_exponent: float = 2.0  # calibrated: received power ~ d^-alpha
-    gain_db: float = 0.0  # calibrated: overall gain before the detector
+    gain_db: float = 45.0  # calibrated: overall gain before the detector
     noise_db: float = -3.0  # calibrated: receiver noise at far range, relative to detector floor
     noise_near_db: float = 6.0  # calibrated: extra noise at zero range (decays with noise_decay_m)
     noise_decay_m: float = 40.0
@@ -81,7 +81,8 @@ def load_radar_model(path: str | Path | None = None) -> RadarModelParams:
 
 @dataclass
 class RadarGeometry:
-    """Stage 1-3 output, before rendering: return power per azimuth and range sample (linear)."""
+    """Stage 1-3 output, before rendering: return power per azimuth and range sample (linear,
+    without the range loss, which the renderer applies so calibration can refit it)."""
 
     power: np.ndarray  # (A, S) float32 at sample ranges
     ranges_m: np.ndarray  # (S,)
@@ -164,7 +165,7 @@ def radar_geometry(world: World, radar_pose: Pose2, velocity: tuple[float, float
     d_below *= gnd_ret
     f += d_below
     f *= t_before
-    power = np.tensordot(gain, f, axes=(0, 0)).astype(np.float32) / d ** model.range_exponent
+    power = np.tensordot(gain, f, axes=(0, 0)).astype(np.float32)  # range loss is applied when rendering
     ghosts = _ghosts(world, prof, power, origins, angles, occ, sensor_z, model, step, n_s)
     return RadarGeometry(power.astype(np.float32), prof.ranges_m, ghosts)
 
@@ -247,9 +248,7 @@ def _ghosts(world: World, prof, power: np.ndarray, origins: np.ndarray, angles: 
     valid = has2 & (kg < n_s)
     specular = np.abs(dot[valid]) ** 2  # mirror paths are strongest near normal incidence
     mats = prof2.material[valid, k_second[valid]]
-    r_tot = prof.ranges_m[np.minimum(kg[valid], n_s - 1)]
-    ghosts[sel[valid], kg[valid]] += (10 ** (model.ghost_mirror_db / 10) * M.RADAR_BACKSCATTER[mats] * specular
-                                      / np.maximum(r_tot, 1.0) ** model.range_exponent)
+    ghosts[sel[valid], kg[valid]] += 10 ** (model.ghost_mirror_db / 10) * M.RADAR_BACKSCATTER[mats] * specular
     return ghosts
 
 
@@ -302,7 +301,8 @@ class RadarRenderer:
             bins = bins + np.rint(m.doppler_beta * radial_speed[:, None] / p.range_resolution_m).astype(np.int64)
         bins = np.clip(bins, 0, b_n - 1)
         rows = np.broadcast_to(np.arange(a_n)[:, None], bins.shape)
-        tot = (geom.power + geom.ghost_power) * gain
+        loss = np.maximum(geom.ranges_m, 0.5) ** -m.range_exponent
+        tot = (geom.power + geom.ghost_power) * (gain * loss)[None, :]
         fine[rows, bins] = tot
         fine += self._noise[None, :]
         off = int(rng.integers(0, 65536))

@@ -5,16 +5,16 @@ sit at the extrinsics `base_to_radar` / `base_to_lidar` (defaults as in the simu
 
 `map_window` is a faithful shortcut of what `rll build-map` makes from a mapping drive: cells are
 occupied where a lidar driving every street would return points inside the height band. It is
-computed per 64 m tile by casting 2D rays, at the band's height, from poses every 4 m along both
-lanes of every street within 60 m of the tile, against the cells whose object interval overlaps
-the band (the parked cars of the mapping day included), and marking the first cell each ray hits.
-So facades facing a street are in the map, building interiors and back yards are not.
+the cells whose object interval overlaps the height band (the parked cars of the mapping day
+included) that border free space connected to a street and lie within 60 m of one: what a lidar
+on the street can see (`SampleGenerator.map_raster`). Facades facing streets and open yards are in
+the map; building interiors and closed courtyards are not. Ray occlusion inside open space (a
+facade hidden behind a parked car) is not modelled: the map is slightly fuller than a real drive's.
 """
 
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
 
 import cv2
 import numpy as np
@@ -22,6 +22,7 @@ import numpy as np
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2, wrap_angle
 from radar_lidar_loc.radar import PolarScan, RadarParams
+from radar_lidar_loc.sim import materials as M
 from radar_lidar_loc.sim.cars import Boxes, Traffic, parked_cars
 from radar_lidar_loc.sim.lidar_model import LidarParams, simulate_lidar
 from radar_lidar_loc.sim.presets import WorldPreset
@@ -30,7 +31,6 @@ from radar_lidar_loc.sim.world import World
 
 DEFAULT_BASE_TO_RADAR = Pose2(0.0, 0.0, 0.0)
 DEFAULT_BASE_TO_LIDAR = Pose2(0.0, 0.0, 0.0)
-MAP_TILE_M = 64.0
 MAP_VIEW_RANGE_M = 60.0
 DEFAULT_HEIGHT_BAND_M = (0.3, 3.0)  # above the ground, as the map builder's default band
 
@@ -58,8 +58,7 @@ class SampleGenerator:
         self.renderer = RadarRenderer(radar_params, self.radar_model, bank_seed=self.seed)
         self._days: dict[int, tuple[Boxes, Traffic]] = {}
         self.day = day
-        self._tiles: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
-        self._road_pts: np.ndarray | None = None
+        self._map: np.ndarray | None = None
 
     # ------------------------------------------------------------------ cars
     def cars(self, day: int | None = None, t_s: float | None = None, near: Pose2 | None = None) -> Boxes:
@@ -214,95 +213,40 @@ class SampleGenerator:
 
     def _map_lookup(self, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
         res = self.world.resolution_m
-        tile_px = int(round(MAP_TILE_M / res))
-        j = np.floor(mx / res).astype(np.int64)
-        i = np.floor(my / res).astype(np.int64)
-        n = self.world.z_hi.shape[0]
-        inside = (i >= 0) & (i < n) & (j >= 0) & (j < n)
-        out = np.zeros(mx.shape, bool)
-        ti, tj = i // tile_px, j // tile_px
-        keys = np.unique(np.stack([ti[inside], tj[inside]], 1), axis=0) if inside.any() else []
-        for a, b in keys:
-            tile = self._map_tile(int(a), int(b))
-            m = inside & (ti == a) & (tj == b)
-            out[m] = tile[i[m] - a * tile_px, j[m] - b * tile_px]
-        return out
+        m = self.map_raster()
+        return cv2.remap(m, (mx / res - 0.5).astype(np.float32), (my / res - 0.5).astype(np.float32),
+                         cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
 
-    def _map_tile(self, ti: int, tj: int) -> np.ndarray:
-        key = (ti, tj)
-        if key in self._tiles:
-            self._tiles.move_to_end(key)
-            return self._tiles[key]
-        tile = self._compute_map_tile(ti, tj)
-        self._tiles[key] = tile
-        while len(self._tiles) > 256:
-            self._tiles.popitem(last=False)
-        return tile
+    def map_raster(self) -> np.ndarray:
+        """(H, W) uint8 in {0, 1} on the world grid: the cells a lidar mapping drive puts in the map.
 
-    def _compute_map_tile(self, ti: int, tj: int) -> np.ndarray:
-        w = self.world
-        res = w.resolution_m
-        tile_px = int(round(MAP_TILE_M / res))
-        n = w.z_hi.shape[0]
-        i0, j0 = ti * tile_px, tj * tile_px
-        i1, j1 = min(i0 + tile_px, n), min(j0 + tile_px, n)
-        tile = np.zeros((tile_px, tile_px), bool)
-        margin = int(MAP_VIEW_RANGE_M / res)
-        a0, b0 = max(i0 - margin, 0), max(j0 - margin, 0)
-        a1, b1 = min(i1 + margin, n), min(j1 + margin, n)
-        z_lo, z_hi = self.height_band_m
-        band = w.occupied_mask(z_lo, z_hi)[a0:a1, b0:b1].copy()
-        # Parked cars of the mapping day (day 0) are part of the map, as in a real mapping drive.
-        cars = self.cars(0, t_s=0.0)
-        for k in range(len(cars)):
-            cx, cy = (cars.x[k] - b0 * res) / res, (cars.y[k] - a0 * res) / res
-            if -20 < cx < band.shape[1] + 20 and -20 < cy < band.shape[0] + 20:
-                rect = ((cx, cy), (2 * cars.half_length[k] / res, 2 * cars.half_width[k] / res),
-                        math.degrees(cars.yaw[k]))
-                cv2.fillConvexPoly(band.view(np.uint8), np.round(cv2.boxPoints(rect)).astype(np.int32), 1)
-        pts = self._road_points()
-        x0, y0 = j0 * res - MAP_VIEW_RANGE_M, i0 * res - MAP_VIEW_RANGE_M
-        x1, y1 = j1 * res + MAP_VIEW_RANGE_M, i1 * res + MAP_VIEW_RANGE_M
-        sel = pts[(pts[:, 0] >= x0) & (pts[:, 0] < x1) & (pts[:, 1] >= y0) & (pts[:, 1] < y1)]
-        if len(sel) == 0:
-            return tile
-        n_rays = 720
-        ang = np.arange(n_rays) * (2 * np.pi / n_rays)
-        step = res * 0.8
-        ks = (np.arange(int(MAP_VIEW_RANGE_M / step)) + 0.5) * step
-        hb, wb = band.shape
-        flat = band.reshape(-1)
-        for chunk in np.array_split(sel, max(1, len(sel) // 32)):
-            ox = (chunk[:, 0:1, None] - b0 * res) / res
-            oy = (chunk[:, 1:2, None] - a0 * res) / res
-            jj = np.floor(ox + np.cos(ang)[None, :, None] * ks[None, None, :] / res).astype(np.int64)
-            ii = np.floor(oy + np.sin(ang)[None, :, None] * ks[None, None, :] / res).astype(np.int64)
-            ins = (ii >= 0) & (ii < hb) & (jj >= 0) & (jj < wb)
-            idx = np.where(ins, ii * wb + jj, 0)
-            hit = flat[idx] & ins
-            first = hit.argmax(axis=2)
-            anyh = np.take_along_axis(hit, first[..., None], axis=2)[..., 0]
-            hi_ = np.take_along_axis(ii, first[..., None], axis=2)[..., 0][anyh] + a0 - i0
-            hj_ = np.take_along_axis(jj, first[..., None], axis=2)[..., 0][anyh] + b0 - j0
-            ok = (hi_ >= 0) & (hi_ < tile_px) & (hj_ >= 0) & (hj_ < tile_px)
-            tile[hi_[ok], hj_[ok]] = True
-        return tile
-
-    def _road_points(self) -> np.ndarray:
-        """Lidar positions of a drive along both lanes of every street, every 4 m (map frame)."""
-        if self._road_pts is None:
-            pts = []
-            roads = self.world.roads
-            for e, poly in enumerate(roads.polylines):
-                length = roads.lengths_m[e]
-                for s in np.arange(0.0, length, 4.0):
-                    p = self._point_on(e, s)
-                    yaw = self._edge_yaw(e, s)
-                    nrm = np.array([-math.sin(yaw), math.cos(yaw)])
-                    for side in (-1, 1):
-                        pts.append(p + side * nrm * roads.widths_m[e] / 4)
-            self._road_pts = np.array(pts)
-        return self._road_pts
+        Cells whose object overlaps the height band (day-0 parked cars included) and that border
+        free space connected to a street (so a lidar on the street can see them), within
+        MAP_VIEW_RANGE_M of a street. Computed once per generator (about 2 s).
+        """
+        if self._map is None:
+            w = self.world
+            res = w.resolution_m
+            band = w.occupied_mask(*self.height_band_m).astype(np.uint8)
+            cars = self.cars(0, t_s=0.0)
+            for k in range(len(cars)):
+                rect = ((cars.x[k] / res - 0.5, cars.y[k] / res - 0.5),
+                        (2 * cars.half_length[k] / res, 2 * cars.half_width[k] / res), math.degrees(cars.yaw[k]))
+                cv2.fillConvexPoly(band, np.round(cv2.boxPoints(rect)).astype(np.int32), 1)
+            n = band.shape[0]
+            road = cv2.resize((w.ground_material == M.ASPHALT).astype(np.uint8), (n, n),
+                              interpolation=cv2.INTER_NEAREST)
+            free = (band == 0).astype(np.uint8)
+            _, labels = cv2.connectedComponents(free, connectivity=4)
+            good = np.zeros(labels.max() + 1, bool)
+            good[np.unique(labels[(road > 0) & (free > 0)])] = True
+            good[0] = False
+            reach = good[labels].astype(np.uint8)
+            del labels
+            seen = cv2.dilate(reach, np.ones((3, 3), np.uint8))
+            near = cv2.distanceTransform((road == 0).astype(np.uint8), cv2.DIST_L2, 3) * res < MAP_VIEW_RANGE_M
+            self._map = (band & seen & near.astype(np.uint8)).astype(np.uint8)
+        return self._map
 
     # ------------------------------------------------------------------ road helpers
     def _locate(self, pose: Pose2) -> tuple[int, float, float]:

@@ -89,55 +89,73 @@ def mine_negatives(anchor, candidates, anchor_xy: np.ndarray, anchor_world: np.n
 
 @dataclass
 class SampleConfig:
-    """How training places are drawn (distances in metres, angles in degrees)."""
+    """How training places are drawn (distances in metres, angles in degrees).
+
+    Places lie along "routes": a stretch of road through a random road pose, followed both ways
+    (`SampleGenerator.road_poses_near`). Lidar scans are simulated every `scan_spacing_m` along the
+    route twice, on the mapping day (anchors) and on another day (positives: other parked cars,
+    other noise), and accumulated into submaps as the map builder does (scans within
+    `submap_radius_m` and < 90 deg heading change, height band, 0.5 m voxels, >= 3 points per
+    cell, inner rings zeroed). Anchors every `place_spacing_m` on the central part of the route;
+    each positive within `positive_radius_m` of its anchor, with a yaw jitter, sometimes driving
+    the other way. Places of the same route `negative_min_m` or more apart are hard negatives.
+    """
 
     rings: int = 40
     sectors: int = 120
     max_range_m: float = 80.0
+    route_radius_m: float = 155.0
+    scan_spacing_m: float = 5.0
+    submap_radius_m: float = 80.0
+    place_spacing_m: float = 5.0
+    places_span_m: float = 75.0          # anchors within this distance of the route's centre (along it)
     positive_radius_m: float = 1.5
-    positive_yaw_deg: float = 15.0
-    reverse_fraction: float = 0.25       # positives seen driving the other way
-    hard_negative_range_m: tuple[float, float] = (6.0, 15.0)
+    positive_yaw_deg: float = 10.0
+    reverse_fraction: float = 0.2        # positives seen driving the other way
     negative_min_m: float = 5.0
     voxel_m: float = 0.5                 # lidar submap voxel before counting points per cell
     height_band_m: tuple[float, float] = (0.3, 3.0)  # above ground; the map builder's band (radar height + -1.0..1.5)
     min_points: int = 3
     inner_rings_zeroed: int = 2
+    radar_range_bins: int = 1900         # bins rendered: just over max_range_m (2x faster than 3768)
 
 
 @dataclass
 class PlaceSamples:
-    """Places of one or more worlds: 3 poses each (anchor, positive, hard negative).
+    """Places of one or more worlds: 2 poses each (anchor, positive).
 
-    poses (N, 3, 3) map frame (x, y, yaw); radar, lidar (N, 3, rings, sectors) float32; world (N,).
+    poses (N, 2, 3) map frame (x, y, yaw) of base_link; radar, lidar (N, 2, rings, sectors)
+    float32; world (N,) and route (N,) integer ids.
     """
 
     poses: np.ndarray
     radar: np.ndarray
     lidar: np.ndarray
     world: np.ndarray
+    route: np.ndarray
+
+    FIELDS = ("poses", "radar", "lidar", "world", "route")
 
     def __len__(self) -> int:
         return len(self.poses)
 
     @staticmethod
     def concat(parts: list[PlaceSamples]) -> PlaceSamples:
-        names = ("poses", "radar", "lidar", "world")
-        return PlaceSamples(*(np.concatenate([getattr(p, f) for p in parts]) for f in names))
+        return PlaceSamples(*(np.concatenate([getattr(p, f) for p in parts]) for f in PlaceSamples.FIELDS))
 
     def save(self, path: Path) -> None:
         tmp = path.with_name(path.stem + ".tmp.npz")
-        np.savez(tmp, poses=self.poses, radar=self.radar, lidar=self.lidar, world=self.world)
+        np.savez(tmp, **{f: getattr(self, f) for f in self.FIELDS})
         tmp.replace(path)
 
     @staticmethod
     def load(path: Path) -> PlaceSamples:
         with np.load(path, allow_pickle=False) as z:
-            return PlaceSamples(z["poses"], z["radar"], z["lidar"], z["world"])
+            return PlaceSamples(*(z[f] for f in PlaceSamples.FIELDS))
 
 
 def lidar_ring_sector(points: np.ndarray, cfg: SampleConfig) -> np.ndarray:
-    """Lidar submap (N, >=3) base frame -> occupancy ring x sector image, as the map keyframes are built."""
+    """Lidar submap (N, >=3) in base_link, z above ground -> occupancy ring x sector image."""
     from radar_lidar_loc import lidar
 
     pts = np.asarray(points, dtype=np.float32)
@@ -153,37 +171,91 @@ def _offset_pose(pose: np.ndarray, forward: float, left: float, dyaw: float) -> 
     return np.array([pose[0] + c * forward - s * left, pose[1] + s * forward + c * left, yaw])
 
 
-def generate_places(preset: str, seed: int, n_places: int, cfg: SampleConfig, world_id: int,
+class _RouteScans:
+    """Lidar scans along a route on one day: in-band points in the map frame, voxelized per scan."""
+
+    def __init__(self, gen, poses: list, day: int, cfg: SampleConfig, rng: np.random.Generator) -> None:
+        from radar_lidar_loc import lidar
+
+        self.poses = np.array([[p.x, p.y, p.yaw] for p in poses])
+        self.points = []
+        mount = gen.lidar_params.mount_height_m
+        boxes = gen.cars(day, t_s=float(rng.uniform(0, 3600)), near=poses[len(poses) // 2])
+        for p in poses:
+            pts = gen.lidar_scan(p, cars=boxes, rng=rng)
+            world = np.empty((len(pts), 3), dtype=np.float32)
+            world[:, :2] = (p @ gen.base_to_lidar).transform_points(pts[:, :2])
+            world[:, 2] = pts[:, 2] + mount
+            world = lidar.height_band(world, cfg.height_band_m[0], cfg.height_band_m[1])
+            self.points.append(lidar.voxel_downsample(world, cfg.voxel_m))
+
+    def ring_sector(self, pose: np.ndarray, cfg: SampleConfig) -> np.ndarray:
+        from radar_lidar_loc import lidar
+        from radar_lidar_loc.geometry import Pose2
+
+        d = np.hypot(self.poses[:, 0] - pose[0], self.poses[:, 1] - pose[1])
+        turn = np.abs((self.poses[:, 2] - pose[2] + math.pi) % (2 * math.pi) - math.pi)
+        # Heading change is judged along the drive's direction (a reversed positive sees the same drive).
+        turn = np.minimum(turn, math.pi - turn)
+        sel = np.nonzero((d <= cfg.submap_radius_m) & (turn < math.pi / 2))[0]
+        if len(sel) == 0:
+            return np.zeros((cfg.rings, cfg.sectors), np.float32)
+        pts = lidar.voxel_downsample(np.concatenate([self.points[i] for i in sel]), cfg.voxel_m)
+        xy = Pose2.from_array(pose).inverse().transform_points(pts[:, :2])
+        return lidar.ring_sector_occupancy(xy, cfg.rings, cfg.sectors, cfg.max_range_m, cfg.min_points,
+                                           cfg.inner_rings_zeroed)
+
+
+def generate_places(preset: str, seed: int, n_routes: int, cfg: SampleConfig, world_id: int,
                     progress=None) -> PlaceSamples:
-    """Render `n_places` places of the world (preset, seed) with the simulator's sample API."""
+    """Render places along `n_routes` routes of the world (preset, seed) with the simulator's sample API."""
     from radar_lidar_loc.geometry import Pose2
     from radar_lidar_loc.place_recognition.descriptors import radar_ring_sector
+    from radar_lidar_loc.radar import RadarParams
     from radar_lidar_loc.sim.samples import SampleGenerator
 
-    gen = SampleGenerator(preset, seed)
-    rng = np.random.default_rng(seed * 7919 + 17)
-    poses = np.zeros((n_places, 3, 3))
-    radar = np.zeros((n_places, 3, cfg.rings, cfg.sectors), dtype=np.float32)
-    lid = np.zeros_like(radar)
-    for i in range(n_places):
-        p0 = gen.random_road_pose(rng)
-        a = np.array([p0.x, p0.y, p0.yaw]) if isinstance(p0, Pose2) else np.asarray(p0, dtype=float)[:3]
-        r = cfg.positive_radius_m * math.sqrt(rng.uniform())
-        th = rng.uniform(0, 2 * math.pi)
-        dyaw = math.radians(rng.normal(0.0, cfg.positive_yaw_deg))
-        if rng.uniform() < cfg.reverse_fraction:
-            dyaw += math.pi
-        pos = _offset_pose(a, r * math.cos(th), r * math.sin(th), dyaw)
-        dist = rng.uniform(*cfg.hard_negative_range_m) * rng.choice([-1.0, 1.0])
-        neg = _offset_pose(a, dist, rng.normal(0.0, 0.5), math.radians(rng.normal(0.0, cfg.positive_yaw_deg)))
-        poses[i] = (a, pos, neg)
-        for j in range(3):
-            pose = Pose2.from_array(poses[i, j])
-            radar[i, j] = radar_ring_sector(gen.radar_scan(pose), cfg.rings, cfg.sectors, cfg.max_range_m)
-            lid[i, j] = lidar_ring_sector(np.asarray(gen.lidar_submap(pose)), cfg)
-        if progress is not None:
-            progress.update(1)
-    return PlaceSamples(poses, radar, lid, np.full(n_places, world_id, dtype=np.int64))
+    gen = SampleGenerator(preset, seed, radar_params=RadarParams(range_bins=cfg.radar_range_bins))
+    rng = np.random.default_rng([seed, 4242, world_id])
+    parts = []
+    for r in range(n_routes):
+        start = gen.random_road_pose(rng)
+        route = gen.road_poses_near(start, cfg.route_radius_m, cfg.scan_spacing_m, math.pi / 2)
+        # road_poses_near gives the pose, then one way, then the other: order along the road.
+        fwd = [p for p in route[1:] if math.cos(math.atan2(p.y - start.y, p.x - start.x) - start.yaw) >= 0]
+        back = [p for p in route[1:] if p not in fwd]
+        ordered = back[::-1] + [start] + fwd
+        day0 = _RouteScans(gen, ordered, 0, cfg, rng)
+        day1 = _RouteScans(gen, ordered, 1 + int(rng.integers(0, 1000)), cfg, rng)
+        arc = np.concatenate([[0.0], np.cumsum([a.distance(b) for a, b in zip(ordered[:-1], ordered[1:], strict=True)])])
+        centre = arc[len(back)]
+        anchors = []
+        for s in np.arange(centre - cfg.places_span_m, centre + cfg.places_span_m + 1e-6, cfg.place_spacing_m):
+            if s < arc[0] or s > arc[-1]:
+                continue
+            k = int(np.clip(np.searchsorted(arc, s) - 1, 0, len(ordered) - 2))
+            t = (s - arc[k]) / max(arc[k + 1] - arc[k], 1e-9)
+            p = ordered[k].interpolate(ordered[k + 1], float(t))
+            anchors.append(_offset_pose(p.as_array(), 0.0, rng.normal(0, 0.3), math.radians(rng.normal(0, 2.0))))
+        n = len(anchors)
+        poses = np.zeros((n, 2, 3))
+        radar = np.zeros((n, 2, cfg.rings, cfg.sectors), np.float32)
+        lid = np.zeros_like(radar)
+        for i, a in enumerate(anchors):
+            rad = cfg.positive_radius_m * math.sqrt(rng.uniform())
+            th = rng.uniform(0, 2 * math.pi)
+            dyaw = math.radians(rng.normal(0.0, cfg.positive_yaw_deg)) + (math.pi if rng.uniform() < cfg.reverse_fraction
+                                                                         else 0.0)
+            pos = _offset_pose(a, rad * math.cos(th), rad * math.sin(th), dyaw)
+            poses[i] = (a, pos)
+            for j, (pose, scans, day) in enumerate(((a, day0, 0), (pos, day1, 1))):
+                scan = gen.radar_scan(Pose2.from_array(pose), day=day, rng=rng)
+                radar[i, j] = radar_ring_sector(scan, cfg.rings, cfg.sectors, cfg.max_range_m)
+                lid[i, j] = scans.ring_sector(pose, cfg)
+            if progress is not None:
+                progress.update(1)
+        parts.append(PlaceSamples(poses, radar, lid, np.full(n, world_id, np.int64),
+                                  np.full(n, world_id * 100 + r, np.int64)))
+    return PlaceSamples.concat(parts)
 
 
 # ------------------------------------------------------------------------------------------ loop
@@ -194,16 +266,18 @@ class TrainConfig:
     """Training recipe (written into the weights' meta and the YAML record)."""
 
     presets: tuple[str, ...] = ("urban", "riverside", "campus")
-    train_seeds: tuple[int, ...] = tuple(range(1, 9))       # evaluation uses seeds >= 1000
+    train_seeds: tuple[int, ...] = tuple(range(1, 7))       # evaluation uses seeds >= 1000
     val_seed: int = 900
-    places_per_world: int = 60
-    val_places_per_world: int = 40
-    epochs: int = 12
-    batch_places: int = 12
+    routes_per_world: int = 2
+    val_routes_per_world: int = 1
+    epochs: int = 14
+    batch_places: int = 16
+    routes_per_batch: int = 2
     lr: float = 2e-3
-    lr_decay: float = 0.9
+    lr_decay: float = 0.88
     margin: float = 0.5
     seed: int = 0
+    workers: int = 2                                        # sample-rendering processes
     samples: SampleConfig = field(default_factory=SampleConfig)
 
     def __post_init__(self) -> None:
@@ -211,6 +285,25 @@ class TrainConfig:
             raise BadInputError("training and validation seeds must be < 1000: seeds >= 1000 are evaluation worlds")
         if self.batch_places < 2:
             raise BadInputError("batch_places must be >= 2 (negatives are mined in the batch)")
+
+
+def make_batches(samples: PlaceSamples, cfg: TrainConfig, rng: np.random.Generator) -> list[np.ndarray]:
+    """One epoch of batches: each draws its places from `routes_per_batch` routes, so places of the
+    same route (5 m and more apart, same kind of street) are there as hard negatives."""
+    by_route = {r: rng.permutation(np.nonzero(samples.route == r)[0]).tolist() for r in np.unique(samples.route)}
+    per_route = max(1, cfg.batch_places // cfg.routes_per_batch)
+    batches = []
+    while True:
+        live = [r for r, v in by_route.items() if v]
+        if len(live) < 1:
+            break
+        chosen = rng.choice(live, size=min(cfg.routes_per_batch, len(live)), replace=False)
+        batch = []
+        for r in chosen:
+            batch += [by_route[r].pop() for _ in range(min(per_route, len(by_route[r])))]
+        if len(batch) >= 2:
+            batches.append(np.array(batch))
+    return batches
 
 
 def recall_at_1(db_desc: np.ndarray, db_xy: np.ndarray, q_desc: np.ndarray, q_xy: np.ndarray,
@@ -271,32 +364,30 @@ def train(cfg: TrainConfig, train_set: PlaceSamples, val_set: PlaceSamples, prog
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
     history: dict = {"step_loss": [], "epoch_loss": [], "val": [], "per_combination": [], "epoch_s": []}
-    n = len(train_set)
-    steps = n // cfg.batch_places
     for epoch in range(cfg.epochs):
         t0 = time.perf_counter()
         model.train()
-        order = rng.permutation(n)
+        batches = make_batches(train_set, cfg, rng)
+        steps = len(batches)
         bar = progress_factory(total=steps, desc=f"epoch {epoch + 1}/{cfg.epochs}") if progress_factory else None
         losses, per_sum = [], np.zeros(len(COMBINATIONS))
-        for s in range(steps):
-            idx = order[s * cfg.batch_places:(s + 1) * cfg.batch_places]
+        for idx in batches:
             b = len(idx)
-            # images: (B, 3 poses, 2 modalities, R, S), random circular yaw roll per image as augmentation
+            # images: (B, 2 poses, 2 modalities, R, S); a random circular roll per image (a yaw) as augmentation
             imgs = np.stack([train_set.radar[idx], train_set.lidar[idx]], axis=2)
             shifts = rng.integers(0, sc.sectors, size=imgs.shape[:3])
             for i, j, m in np.ndindex(*imgs.shape[:3]):
                 imgs[i, j, m] = np.roll(imgs[i, j, m], shifts[i, j, m], axis=-1)
             x = torch.from_numpy(np.ascontiguousarray(imgs.reshape(-1, sc.rings, sc.sectors), dtype=np.float32))
             _, desc = model(x)
-            desc = desc.reshape(b, 3, 2, -1)
+            desc = desc.reshape(b, 2, 2, -1)
             anchor, positive = desc[:, 0], desc[:, 1]
-            cands = desc.reshape(b * 3, 2, -1)
-            pos_xy = train_set.poses[idx, :, :2].reshape(b * 3, 2)
-            worlds = np.repeat(train_set.world[idx], 3)
-            # A place's own anchor and positive are never its negatives (within 1.5 m).
-            neg_idx = mine_negatives(anchor, cands, train_set.poses[idx, 0, :2], train_set.world[idx], pos_xy, worlds,
-                                     sc.negative_min_m)
+            cands = desc.reshape(b * 2, 2, -1)
+            cand_xy = train_set.poses[idx, :, :2].reshape(b * 2, 2)
+            cand_world = np.repeat(train_set.world[idx], 2)
+            # A place's own anchor and positive (within 1.5 m) are never valid negatives.
+            neg_idx = mine_negatives(anchor, cands, train_set.poses[idx, 0, :2], train_set.world[idx], cand_xy,
+                                     cand_world, sc.negative_min_m)
             loss, per = triplet_loss_all_combinations(anchor, positive, cands[neg_idx], cfg.margin)
             opt.zero_grad()
             loss.backward()
@@ -355,6 +446,5 @@ def config_record(cfg: TrainConfig) -> dict:
     d = asdict(cfg)
     d["presets"] = list(cfg.presets)
     d["train_seeds"] = list(cfg.train_seeds)
-    d["samples"]["hard_negative_range_m"] = list(cfg.samples.hard_negative_range_m)
     d["samples"]["height_band_m"] = list(cfg.samples.height_band_m)
     return d

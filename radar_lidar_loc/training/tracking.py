@@ -37,11 +37,12 @@ class TrackingTrainConfig:
     """Hyper-parameters of `rll train tracking` (defaults: the shipped weights' recipe)."""
 
     presets: list[str] = field(default_factory=lambda: ["urban", "riverside", "campus"])
-    train_seeds: list[int] = field(default_factory=lambda: list(range(1, 13)))
-    val_seeds: list[int] = field(default_factory=lambda: [900, 901])
-    train_pairs: int = 720
-    val_pairs: int = 72
-    epochs: int = 5
+    train_seeds: list[int] = field(default_factory=lambda: [1, 2])
+    val_seeds: list[int] = field(default_factory=lambda: [900])
+    train_pairs: int = 400
+    val_pairs: int = 45
+    epochs: int = 4
+    cluster_radius_m: float = 40.0
     batch: int = 4
     lr: float = 2e-3
     lr_decay: float = 0.8
@@ -99,12 +100,20 @@ def make_pairs(generators: list, n: int, cfg: TrackingTrainConfig, rng: np.rando
     delta = np.zeros((n, 3))
     lim_t = cfg.offset_fraction * m.search_m
     lim_r = cfg.offset_fraction * math.radians(m.search_deg)
+    # Poses cluster along the streets around one random place per world: the simulator's map
+    # tiles are costly to make (ray casting), and a cluster reuses them.
+    routes = {}
     for i in range(n):
-        gen = generators[i % len(generators)]
-        truth = gen.random_road_pose(rng)
+        k = i % len(generators)
+        gen = generators[k]
+        if k not in routes:
+            routes[k] = gen.road_poses_near(gen.random_road_pose(rng), cfg.cluster_radius_m, 1.0, math.pi / 2)
+        base = routes[k][int(rng.integers(len(routes[k])))]
+        truth_base = base @ Pose2(rng.uniform(-1.0, 1.0), rng.normal(0.0, 0.5), rng.normal(0.0, math.radians(2.0)))
         speed = rng.uniform(0.0, cfg.max_speed_mps)
         velocity = (speed, 0.0, rng.normal(0.0, 0.1) * min(1.0, speed / 3.0))
-        scan = gen.radar_scan(truth, velocity)
+        scan = gen.radar_scan(truth_base, velocity)
+        truth = truth_base @ getattr(gen, "base_to_radar", Pose2())  # the radar pose: what is matched
         # De-skew with a slightly wrong velocity, as the localizer's estimate is.
         est = (velocity[0] + rng.normal(0, 0.3), rng.normal(0, 0.1), velocity[2] + rng.normal(0, 0.01))
         radar[i] = radar_bev(scan, m.resolution_m, w, est)

@@ -1,0 +1,187 @@
+"""`map_server` node (DESIGN.md contract 4): serves a map store as nav_msgs/OccupancyGrid.
+
+Publishes (reliable + transient_local, so late subscribers get the last message):
+- `/map`: the whole map, area-downsampled to `full_map_resolution_m`, once at start.
+- `/map/local`: an axis-aligned square of `window_size_m` at `window_resolution_m` around the
+  latest centre, re-published only once the centre has moved `update_distance_m` from the centre
+  of the last published window.
+
+The centre comes from `/radar_pose` (PoseWithCovarianceStamped, frame `map`) or `/map/request`
+(PointStamped, frame `map`; other frames are rejected and counted). Both grids follow the
+OccupancyGrid convention: row-major from the origin corner (cell (0, 0) at `info.origin`, yaw 0),
++x along columns, values 0..100, -1 unknown (outside the map or an unreadable tile).
+
+A missing or invalid map store stops the node at start with one line naming the problem (exit 1).
+A tile that turns out corrupt while running is published as -1, logged with its id, counted in
+`/diagnostics`, and the node keeps serving.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+import sys
+import time
+from dataclasses import dataclass
+
+from geometry_msgs.msg import PointStamped, PoseWithCovarianceStamped
+from nav_msgs.msg import OccupancyGrid
+from rclpy.node import Node
+
+from radar_lidar_loc.errors import BadInputError, RllError
+from radar_lidar_loc.mapping.store import GridWindow, MapStore
+from radar_lidar_loc.ros.common import (
+    DiagnosticsReporter,
+    ThrottledLog,
+    declare_config,
+    latched_qos,
+    pose_from_msg,
+    reliable_qos,
+    run_node,
+)
+
+
+@dataclass
+class MapServerConfig:
+    """Parameters of `map_server` (config/map_server.yaml). Metres unless stated."""
+
+    map_dir: str = ""
+    window_size_m: float = 200.0
+    window_resolution_m: float = 0.5
+    update_distance_m: float = 20.0
+    full_map_resolution_m: float = 1.0
+    cache_tiles: int = 64
+    frame_id: str = "map"
+
+    def __post_init__(self) -> None:
+        if not self.map_dir:
+            raise BadInputError("parameter 'map_dir' is empty: set it to a map store built by rll build-map")
+        for name in ("window_size_m", "window_resolution_m", "full_map_resolution_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise BadInputError(f"parameter '{name}' must be a positive number, got {v}")
+        if not (math.isfinite(self.update_distance_m) and self.update_distance_m >= 0):
+            raise BadInputError(f"parameter 'update_distance_m' must be >= 0, got {self.update_distance_m}")
+        if self.cache_tiles < 1:
+            raise BadInputError(f"parameter 'cache_tiles' must be >= 1, got {self.cache_tiles}")
+        if self.window_size_m / self.window_resolution_m > 8192:
+            raise BadInputError(f"window_size_m / window_resolution_m = "
+                                f"{self.window_size_m / self.window_resolution_m:.0f} cells per side is too large")
+
+
+def grid_to_msg(grid: GridWindow, frame_id: str, stamp) -> OccupancyGrid:
+    """GridWindow -> nav_msgs/OccupancyGrid (origin = outer corner of cell (0, 0), yaw 0)."""
+    msg = OccupancyGrid()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    msg.info.map_load_time = stamp
+    msg.info.resolution = float(grid.resolution_m)
+    msg.info.width = grid.width
+    msg.info.height = grid.height
+    msg.info.origin.position.x = float(grid.origin_x)
+    msg.info.origin.position.y = float(grid.origin_y)
+    msg.info.origin.orientation.w = 1.0
+    msg.data = array.array("b", grid.data.tobytes())
+    return msg
+
+
+class MapServerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("map_server")
+        self.cfg = declare_config(self, MapServerConfig)
+        self._log = ThrottledLog(self, 5.0)
+        t0 = time.perf_counter()
+        # "unknown": a bad tile found while serving becomes -1 instead of stopping the node.
+        self.store = MapStore(self.cfg.map_dir, cache_tiles=self.cfg.cache_tiles, bad_tiles="unknown")
+        self.diag = DiagnosticsReporter(self, "map")
+        self.map_pub = self.create_publisher(OccupancyGrid, "/map", latched_qos())
+        self.local_pub = self.create_publisher(OccupancyGrid, "/map/local", latched_qos())
+        full = self.store.full_map(self.cfg.full_map_resolution_m)
+        self.map_pub.publish(grid_to_msg(full, self.cfg.frame_id, self.get_clock().now().to_msg()))
+        load_s = time.perf_counter() - t0
+        self._report_bad_tiles(full.bad_tiles, "/map")
+        self.diag.set("full_map_load_s", load_s)
+        self.diag.set("full_map_size", f"{full.width}x{full.height} @ {full.resolution_m:g} m")
+        self.diag.set("map_tiles", len(self.store.tile_ids))
+        self.diag.set("map_dir", str(self.store.path))
+        self._last_centre: tuple[float, float] | None = None
+        self.create_subscription(PoseWithCovarianceStamped, "/radar_pose", self._on_pose, reliable_qos(5))
+        self.create_subscription(PointStamped, "/map/request", self._on_request, reliable_qos(5))
+        self._update_diag()
+        self.diag.status(DiagnosticsReporter.OK, "serving; waiting for /radar_pose or /map/request")
+        self.get_logger().info(f"map {self.store.path}: {len(self.store.tile_ids)} tiles, /map "
+                               f"{full.width}x{full.height} at {full.resolution_m:g} m in {load_s:.2f} s")
+
+    # ------------------------------------------------------------------ inputs
+    def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        try:
+            pose, _ = pose_from_msg(msg, self.cfg.frame_id)
+        except BadInputError as exc:
+            self.diag.count("poses_rejected")
+            self._log.warn("pose", f"/radar_pose rejected: {exc}")
+            return
+        self._centre(pose.x, pose.y, msg.header.stamp, "radar_pose")
+
+    def _on_request(self, msg: PointStamped) -> None:
+        if msg.header.frame_id != self.cfg.frame_id:
+            self.diag.count("requests_rejected")
+            self._log.warn("request", f"/map/request rejected: header.frame_id is '{msg.header.frame_id}', "
+                                      f"expected '{self.cfg.frame_id}'")
+            return
+        x, y = float(msg.point.x), float(msg.point.y)
+        if not (math.isfinite(x) and math.isfinite(y)):
+            self.diag.count("requests_rejected")
+            self._log.warn("request", f"/map/request rejected: point ({x}, {y}) is not finite")
+            return
+        self._centre(x, y, msg.header.stamp, "map/request")
+
+    # ------------------------------------------------------------------ serving
+    def _centre(self, x: float, y: float, stamp, source: str) -> None:
+        self.diag.count("centres_received")
+        last = self._last_centre
+        if last is not None and math.hypot(x - last[0], y - last[1]) < self.cfg.update_distance_m:
+            return
+        t0 = time.perf_counter()
+        try:
+            grid = self.store.occupancy_grid_window(x, y, self.cfg.window_size_m, self.cfg.window_resolution_m)
+        except RllError as exc:  # the store is "unknown"-tolerant; anything else is logged, not fatal
+            self.diag.count("window_errors")
+            self._log.error("window", f"/map/local around ({x:.1f}, {y:.1f}) failed: {exc}")
+            return
+        self.local_pub.publish(grid_to_msg(grid, self.cfg.frame_id, stamp))
+        dt = time.perf_counter() - t0
+        self._last_centre = (x, y)
+        self.diag.count("local_windows_published")
+        self.diag.set("last_window_ms", dt * 1e3)
+        self.diag.set("last_update", f"({x:.1f}, {y:.1f}) from {source} at "
+                                     f"{stamp.sec}.{stamp.nanosec:09d}")
+        self._report_bad_tiles(grid.bad_tiles, "/map/local")
+        self._update_diag()
+
+    def _report_bad_tiles(self, bad: list[str], where: str) -> None:
+        if not bad:
+            return
+        self.diag.count("bad_tile_windows")
+        self.diag.set("bad_tiles", ",".join(sorted(self.store.bad_tiles)))
+        self.diag.status(DiagnosticsReporter.ERROR, f"{len(self.store.bad_tiles)} unreadable tile(s), "
+                                                    "published as unknown")
+        for tid in bad:
+            self._log.error(f"tile:{tid}", f"{where}: {self.store.bad_tiles.get(tid, tid)} (published as unknown)")
+
+    def _update_diag(self) -> None:
+        st = self.store.stats
+        self.diag.set("tiles_resident", self.store.resident_tiles)
+        self.diag.set("cache_tiles", self.store.cache_tiles)
+        self.diag.set("cache_hits", st.hits)
+        self.diag.set("cache_misses", st.misses)
+        self.diag.set("cache_evictions", st.evictions)
+        self.diag.set("tile_load_time_s", st.load_time_s)
+        self.diag.set("resident_tile_ids", ",".join(self.store.resident_tile_ids))
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node(MapServerNode, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,122 @@
+#!/usr/bin/env python3
+"""Fit the radar simulator's detector and noise parameters to the real Oxford sample.
+
+Measures the real scans in ../shared/data/oxford-radar-sample (intensity percentiles, mean
+intensity per range decile), simulates urban scans at fixed poses (the scene geometry is
+computed once; only the rendering stage is refitted), fits `gain_db, noise_db, noise_near_db,
+noise_decay_m, span_db, range_exponent` with Nelder-Mead on common random numbers, and writes
+them into radar_lidar_loc/sim/presets/radar_model.yaml (the file the simulator reads).
+
+Usage: .venv/bin/python scripts/calibrate_radar.py [--data DIR] [--scans N] [--iters N] [--dry-run]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+from scipy.optimize import minimize
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from radar_lidar_loc.radar import PolarScan  # noqa: E402
+from radar_lidar_loc.sim.radar_model import MODEL_FILE, RadarRenderer, load_radar_model, radar_geometry  # noqa: E402
+from radar_lidar_loc.sim.samples import SampleGenerator  # noqa: E402
+
+DEFAULT_DATA = REPO.parent / "shared" / "data" / "oxford-radar-sample"
+FITTED = ("gain_db", "noise_db", "noise_near_db", "noise_decay_m", "span_db", "range_exponent")
+CALIBRATION_SEED = 11
+
+
+def scan_stats(intensities: np.ndarray) -> dict:
+    """p50/p90/p99 of all bins and mean intensity per range decile of (N, A, B) or (A, B) scans."""
+    x = np.asarray(intensities, dtype=np.float32)
+    prof = x.reshape(-1, x.shape[-1]).mean(axis=0)
+    return {"p50": float(np.percentile(x, 50)), "p90": float(np.percentile(x, 90)),
+            "p99": float(np.percentile(x, 99)),
+            "range_deciles": [float(c.mean()) for c in np.array_split(prof, 10)]}
+
+
+def real_stats(data_dir: Path) -> dict:
+    files = sorted((data_dir / "radar").glob("*.png"))
+    if not files:
+        raise SystemExit(f"no radar PNGs in {data_dir / 'radar'}")
+    return scan_stats(np.stack([PolarScan.from_oxford_png(f).intensities for f in files]))
+
+
+def calibration_scans(n_scans: int, model=None):
+    """Scene geometry of `n_scans` urban scans at fixed random road poses (moving at 8 m/s)."""
+    gen = SampleGenerator("urban", CALIBRATION_SEED, radar_model=model)
+    rng = np.random.default_rng(5)
+    geoms = []
+    for _ in range(n_scans):
+        pose = gen.random_road_pose(rng)
+        boxes = gen.cars(0, t_s=float(rng.uniform(0, 600)), near=pose)
+        geoms.append(radar_geometry(gen.world, pose @ gen.base_to_radar, (8.0, 0.0, 0.0), boxes, gen.radar_params,
+                                    gen.radar_model))
+    return gen, geoms
+
+
+def simulated_stats(gen, geoms, model) -> dict:
+    renderer = RadarRenderer(gen.radar_params, model, bank_seed=CALIBRATION_SEED)
+    scans = [renderer.render(g, np.random.default_rng(100 + i), 0).intensities for i, g in enumerate(geoms)]
+    return scan_stats(np.stack(scans))
+
+
+def loss(sim: dict, real: dict) -> float:
+    pct = sum(np.log(max(sim[k], 1e-4) / real[k]) ** 2 for k in ("p50", "p90", "p99"))
+    prof = np.log(np.maximum(sim["range_deciles"], 1e-4) / np.asarray(real["range_deciles"]))
+    return float(pct + 0.5 * (prof ** 2).sum())
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    ap.add_argument("--scans", type=int, default=4)
+    ap.add_argument("--iters", type=int, default=160)
+    ap.add_argument("--dry-run", action="store_true", help="print the fit, do not write the YAML")
+    args = ap.parse_args()
+    real = real_stats(args.data)
+    base = load_radar_model()
+    gen, geoms = calibration_scans(args.scans, base)
+    x0 = np.array([getattr(base, k) for k in FITTED], dtype=np.float64)
+
+    def model_of(x):
+        vals = dict(zip(FITTED, x.tolist(), strict=True))
+        vals["noise_decay_m"] = float(np.clip(vals["noise_decay_m"], 2.0, 400.0))
+        vals["span_db"] = float(np.clip(vals["span_db"], 10.0, 120.0))
+        vals["range_exponent"] = float(np.clip(vals["range_exponent"], 0.5, 4.0))
+        return dataclasses.replace(base, **vals)
+
+    def objective(x):
+        return loss(simulated_stats(gen, geoms, model_of(x)), real)
+
+    res = minimize(objective, x0, method="Nelder-Mead",
+                   options={"maxiter": args.iters, "xatol": 0.05, "fatol": 1e-4,
+                            "initial_simplex": np.vstack([x0, x0 + np.diag([6.0, 3.0, 3.0, 15.0, 8.0, 0.4])])})
+    fitted = model_of(res.x)
+    sim = simulated_stats(gen, geoms, fitted)
+    print("real      ", {k: np.round(v, 4).tolist() for k, v in real.items()})
+    print("simulated ", {k: np.round(v, 4).tolist() for k, v in sim.items()})
+    print("loss", round(res.fun, 5), "params", {k: round(getattr(fitted, k), 3) for k in FITTED})
+    if not args.dry_run:
+        data = dataclasses.asdict(fitted)
+        for k in FITTED:
+            data[k] = round(float(data[k]), 3)
+        header = ("# Radar model parameters read by radar_lidar_loc.sim.radar_model (see docs/simulator.md).\n"
+                  "# gain_db, noise_db, noise_near_db, noise_decay_m, span_db, range_exponent are fitted by\n"
+                  "# scripts/calibrate_radar.py against the real Oxford sample; the rest are set by hand.\n"
+                  f"# Fit: real {({k: round(v, 4) for k, v in real.items() if k != 'range_deciles'})}, simulated "
+                  f"{({k: round(v, 4) for k, v in sim.items() if k != 'range_deciles'})}\n")
+        MODEL_FILE.write_text(header + yaml.safe_dump(data, sort_keys=False))
+        print("wrote", MODEL_FILE)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
