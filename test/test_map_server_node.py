@@ -16,8 +16,11 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture
-def env(ros_env):
+def env(ros_env, monkeypatch):
+    """The server's environment; the test process's own client joins the same loopback domain."""
     ros_env["ROS_DOMAIN_ID"] = str(random.randint(120, 129))  # this part's own range
+    for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
+        monkeypatch.setenv(key, ros_env[key])
     return ros_env
 
 

@@ -65,3 +65,33 @@ def radar_scan(world: np.ndarray, pose: Pose2, stamp_us: int, rng: np.random.Gen
     vals = vals * rng.uniform(0.4, 1.0, vals.shape) + rng.uniform(0.0, 0.08, vals.shape)
     stamps = stamp_us + np.round((np.arange(a) - a // 2) * 250000 / a).astype(np.int64)
     return PolarScan(np.clip(vals, 0, 1).astype(np.float32), stamps, enc, range_res, 5600)
+
+
+class KeyframeGlobalLocalizer:
+    """A small global localizer for the tests: the handcrafted matcher tried at each keyframe of
+    a keyframe list (pose of the mapping drive), the most confident match wins."""
+
+    def __init__(self, world: np.ndarray, keyframes: list[Pose2], min_confidence: float = 0.3) -> None:
+        from radar_lidar_loc.tracking.matcher import Matcher, RawEmbedder
+
+        self.world = world
+        self.keyframes = keyframes
+        self.matcher = Matcher(RawEmbedder())
+        self.min_confidence = min_confidence
+        self.calls = 0
+
+    def localize(self, scan: PolarScan, base_to_radar: Pose2 = Pose2()):
+        from radar_lidar_loc.place_recognition.localizer import GlobalPose
+
+        self.calls += 1
+        bev = scan.to_cartesian(RES, 256)
+        best = None
+        for kf in self.keyframes:
+            radar_kf = kf @ base_to_radar
+            self.matcher.set_map(window(self.world, radar_kf, 384), radar_kf)
+            r = self.matcher.match(bev, radar_kf)
+            if best is None or r.confidence > best.confidence:
+                best = r
+        pose = best.pose @ base_to_radar.inverse()
+        ok = best.confidence >= self.min_confidence and not best.at_edge
+        return GlobalPose(pose, np.diag([0.5, 0.5, 0.001]), -best.confidence, ok, f"confidence {best.confidence:.2f}")

@@ -191,8 +191,7 @@ class MapStore:
                     self._cache.popitem(last=False)
                     self.stats.evictions += 1
         while len(levels) <= min_level:
-            prev = levels[-1]
-            levels.append(cv2.resize(prev, (prev.shape[1] // 2, prev.shape[0] // 2), interpolation=cv2.INTER_AREA))
+            levels.append(_max_pool(levels[-1], 2))
         return levels
 
     def tile(self, tid: str) -> np.ndarray:
@@ -289,8 +288,9 @@ class MapStore:
 
         Row 0 = forward (+x of the pose), column 0 = left (+y), pixel (r, c) is the body point
         ((c0 - r) res, (c0 - c) res) with c0 = (W - 1) / 2, as `PolarScan.to_cartesian`. Area
-        outside the map is 0. Coarser outputs sample a 2x pyramid level of the tiles (area
-        averaged), then bilinearly.
+        outside the map is 0. Sampling is bilinear; an output coarser than the tiles samples a
+        2^k pyramid level built by max-pooling (an occupied 0.25 m pixel keeps its 0.5 m cell
+        occupied, so thin walls do not fade), the finest level not finer than the output.
         """
         return self.window_with_mask(x, y, yaw, size_px, resolution_m, on_bad_tile)[0]
 
@@ -310,7 +310,7 @@ class MapStore:
         return GridWindow(_to_occupancy(values, mask), ox, oy, res, bad)
 
     def full_map(self, resolution_m: float = 1.0) -> GridWindow:
-        """The whole map, area-downsampled, as an OccupancyGrid-ready `GridWindow`.
+        """The whole map, max-pooled to ~`resolution_m`, as an OccupancyGrid-ready `GridWindow`.
 
         The resolution is rounded so that a whole number of cells fits a tile. Tiles are read one
         at a time without entering the cache (so a window's working set is not evicted);
@@ -338,7 +338,9 @@ class MapStore:
                     self.bad_tiles[tid] = str(exc)
                 bad.append(tid)
                 continue
-            small = cv2.resize(img, (per_tile, per_tile), interpolation=cv2.INTER_AREA)
+            f = self.grid.tile_px // per_tile
+            small = (_max_pool(img, f) if f * per_tile == self.grid.tile_px
+                     else cv2.resize(img, (per_tile, per_tile), interpolation=cv2.INTER_AREA))
             occ = np.rint(small.astype(np.float32) * (100.0 / 255.0)).astype(np.int8)
             r0, c0 = (j - j0) * per_tile, (i - i0) * per_tile
             out[r0:r0 + per_tile, c0:c0 + per_tile] = occ[::-1]  # north-up tile -> rows from min_y
@@ -379,6 +381,14 @@ class MapStore:
         """(ids (K,), poses (K, 3) map-frame base_link x, y, yaw, lidar ring x sector occupancy (K, R, S))."""
         kd = self.keyframe_data()
         return kd.ids, kd.poses, kd.occupancy
+
+
+def _max_pool(img: np.ndarray, f: int) -> np.ndarray:
+    """(S, S) -> (S/f, S/f): max over f x f blocks (S divisible by f)."""
+    if f == 1:
+        return img
+    s0, s1 = img.shape[0] // f, img.shape[1] // f
+    return img[: s0 * f, : s1 * f].reshape(s0, f, s1, f).max(axis=(1, 3))
 
 
 def _to_occupancy(values: np.ndarray, known: np.ndarray) -> np.ndarray:

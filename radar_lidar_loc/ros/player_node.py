@@ -152,8 +152,48 @@ class Player:
         self.session.close()
 
 
+# Fast DDS's shared-memory segments default to 512 KB, so a 1.5 MB radar Image goes over UDP
+# fragments, and best-effort delivery then loses scans whenever a subscriber reads its socket a
+# little late (measured: 6 of 11 scans received at --rate 1 on a busy machine; 11 of 11 with this
+# profile). The sender's segment is what counts, so the player alone needs it.
+_LARGE_SHM_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor><transport_id>rll_shm</transport_id><type>SHM</type>
+      <segment_size>16777216</segment_size></transport_descriptor>
+    <transport_descriptor><transport_id>rll_udp</transport_id><type>UDPv4</type></transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="rll_player" is_default_profile="true">
+    <rtps><userTransports><transport_id>rll_shm</transport_id><transport_id>rll_udp</transport_id></userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports></rtps>
+  </participant>
+</profiles>
+"""
+_PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def _use_large_shm_segment() -> str | None:
+    """Point Fast DDS at the large-segment profile unless the user chose a profile or another RMW."""
+    import os
+    import tempfile
+
+    if any(os.environ.get(v) for v in _PROFILE_VARS):
+        return None
+    if os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
+        return None
+    fd, path = tempfile.mkstemp(prefix="rll_player_fastdds_", suffix=".xml")
+    with os.fdopen(fd, "w") as fh:
+        fh.write(_LARGE_SHM_PROFILE)
+    for v in _PROFILE_VARS:
+        os.environ[v] = path
+    return path
+
+
 def run_player(args: argparse.Namespace) -> int:
     """Run the player with parsed arguments; returns the exit code."""
+    import os
+
+    profile = _use_large_shm_segment()
     rclpy.init()
     node = rclpy.create_node("player")
     player = None
@@ -163,6 +203,7 @@ def run_player(args: argparse.Namespace) -> int:
         if args.delay > 0:
             time.sleep(args.delay)
         sent = player.run()
+        time.sleep(0.5)  # let the last (large, best-effort) messages reach subscribers before exit
         summary = ", ".join(f"{t} {n}" for t, n in sent.items())
         print(f"[player] done: {summary}", file=sys.stderr, flush=True)
         return 0
@@ -174,6 +215,8 @@ def run_player(args: argparse.Namespace) -> int:
         node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+        if profile is not None:
+            os.unlink(profile)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,122 @@
+"""Starting and stopping node processes: a small stand-in for `ros2 launch` where ROS 2 comes
+from pip (no launch package). Used by `rll demo` and the end-to-end test.
+
+Every process gets an environment that keeps DDS on loopback, on a domain of the run's own, with
+the package's Fast DDS profile for large radar messages; its output goes to a log file. `stop()`
+(also called on Ctrl-C and on any failure, through the context manager) interrupts every process,
+then terminates and finally kills what is left.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from radar_lidar_loc.errors import RllError
+
+FASTDDS_PROFILE = "fastdds_large_messages.xml"
+
+
+def profile_path() -> Path:
+    """The shipped Fast DDS profile (source tree or installed share directory)."""
+    here = Path(__file__).resolve().parent
+    for cand in (here.parent / "config" / FASTDDS_PROFILE,
+                 Path(sys.prefix) / "share" / "radar_lidar_loc" / "config" / FASTDDS_PROFILE):
+        if cand.is_file():
+            return cand
+    raise RllError(f"Fast DDS profile {FASTDDS_PROFILE} not found: reinstall the package")
+
+
+def ros_environment(domain_id: int | None = None) -> dict[str, str]:
+    """Environment for node processes: loopback discovery, an own domain id, the DDS profile."""
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else random.randint(1, 100))
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(profile_path()))
+    env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("RLL_TORCH_THREADS", "1")
+    return env
+
+
+class ProcessGroup:
+    """Named child processes with log files; a context manager that always stops them."""
+
+    def __init__(self, log_dir: Path, env: dict[str, str]) -> None:
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.env = env
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._logs: dict[str, object] = {}
+
+    def start(self, name: str, args: list[str]) -> subprocess.Popen:
+        log = open(self.log_dir / f"{name}.log", "w")
+        self._logs[name] = log
+        proc = subprocess.Popen(args, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        self.procs[name] = proc
+        return proc
+
+    def start_module(self, name: str, module: str, args: list[str]) -> subprocess.Popen:
+        return self.start(name, [sys.executable, "-m", module, *args])
+
+    def log_text(self, name: str) -> str:
+        path = self.log_dir / f"{name}.log"
+        return path.read_text(errors="replace") if path.is_file() else ""
+
+    def wait_for_log(self, name: str, needle: str, timeout_s: float) -> None:
+        """Wait until process `name` logs `needle`; fail if it exits or the time runs out."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if needle in self.log_text(name):
+                return
+            if self.procs[name].poll() is not None:
+                raise RllError(f"{name} exited with code {self.procs[name].returncode} during start-up; "
+                               f"see {self.log_dir / (name + '.log')}:\n{self.log_text(name)[-2000:]}")
+            time.sleep(0.2)
+        raise RllError(f"{name} did not log '{needle}' within {timeout_s:.0f} s; see {self.log_dir / (name + '.log')}")
+
+    def check_alive(self) -> None:
+        for name, p in self.procs.items():
+            if p.poll() is not None and p.returncode not in (0, -signal.SIGINT):
+                raise RllError(f"{name} died with code {p.returncode}; see {self.log_dir / (name + '.log')}")
+
+    def interrupt(self, name: str, timeout_s: float = 10.0) -> int | None:
+        """SIGINT one process (it shuts down cleanly) and wait for it."""
+        p = self.procs[name]
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                p.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        return p.returncode
+
+    def stop(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 8
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.terminate()
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for log in self._logs.values():
+            log.close()  # type: ignore[attr-defined]
+
+    def __enter__(self) -> ProcessGroup:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

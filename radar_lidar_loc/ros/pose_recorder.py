@@ -1,0 +1,71 @@
+"""Records `/radar_pose` from its own process, for the demo and the end-to-end test.
+
+usage: python -m radar_lidar_loc.ros.pose_recorder OUT_PREFIX [--topic /radar_pose]
+
+Writes `OUT_PREFIX.tum` (one line per pose: `t x y z qx qy qz qw`, map frame, t in seconds of the
+header stamp) and `OUT_PREFIX.csv` (`stamp_ns,x,y,yaw,var_x,var_y,var_yaw`), flushed per message,
+until interrupted (SIGINT / SIGTERM).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+import rclpy
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.node import Node
+
+from radar_lidar_loc.ros.common import pose_from_msg, reliable_qos, stamp_to_ns
+
+
+class PoseRecorder(Node):
+    def __init__(self, prefix: str, topic: str) -> None:
+        super().__init__("pose_recorder")
+        self._tum = open(f"{prefix}.tum", "w")
+        self._csv = open(f"{prefix}.csv", "w")
+        self._csv.write("stamp_ns,x,y,yaw,var_x,var_y,var_yaw\n")
+        self.count = 0
+        self.create_subscription(PoseWithCovarianceStamped, topic, self._on_pose, reliable_qos(100))
+
+    def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        pose, cov = pose_from_msg(msg, "map")
+        ns = stamp_to_ns(msg.header.stamp)
+        p, o = msg.pose.pose.position, msg.pose.pose.orientation
+        self._tum.write(f"{ns * 1e-9:.9f} {p.x:.6f} {p.y:.6f} {p.z:.6f} {o.x:.9f} {o.y:.9f} {o.z:.9f} {o.w:.9f}\n")
+        self._csv.write(f"{ns},{pose.x:.6f},{pose.y:.6f},{pose.yaw:.9f},{cov[0, 0]:.6g},{cov[1, 1]:.6g},{cov[2, 2]:.6g}\n")
+        self._tum.flush()
+        self._csv.flush()
+        self.count += 1
+
+    def close(self) -> None:
+        self._tum.close()
+        self._csv.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("prefix")
+    ap.add_argument("--topic", default="/radar_pose")
+    args, ros_args = ap.parse_known_args(argv)
+    rclpy.init(args=[sys.argv[0], *ros_args])
+    node = PoseRecorder(args.prefix, args.topic)
+    stop = {"flag": False}
+    signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("flag", True))
+    try:
+        while rclpy.ok() and not stop["flag"]:
+            rclpy.spin_once(node, timeout_sec=0.1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.get_logger().info(f"recorded {node.count} poses to {args.prefix}.tum")
+        node.close()
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,125 @@
+"""GlobalLocalizer on a real (small) map store built by the map builder from simulated drives.
+
+The map: lidar sweeps every metre along ~240 m of street of an evaluation world (seed >= 1000,
+never used in training), built with `build_map_from_frames`; the query: a radar scan of another
+day (other parked cars, other noise) on that street.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from radar_lidar_loc.errors import BadInputError, BadMapError, BadWeightsError
+from radar_lidar_loc.geometry import Pose2
+from radar_lidar_loc.place_recognition.localizer import SHIPPED_WEIGHTS, GlobalLocalizer, GlobalLocalizerConfig
+
+WORLD = ("urban", 1003)
+
+
+@dataclass
+class _RadarFrame:
+    stamp_ns: int
+    scan: object
+
+
+def route_poses(gen, rng_seed: int = 0, radius_m: float = 120.0, spacing_m: float = 1.0) -> list[Pose2]:
+    """Poses along the street through a random road pose, in driving order."""
+    rng = np.random.default_rng(rng_seed)
+    start = gen.random_road_pose(rng)
+    poses = gen.road_poses_near(start, radius_m, spacing_m, math.pi / 2)
+    fwd = [p for p in poses[1:] if math.cos(math.atan2(p.y - start.y, p.x - start.x) - start.yaw) >= 0]
+    back = [p for p in poses[1:] if p not in fwd]
+    return back[::-1] + [start] + fwd
+
+
+def build_small_map(out: Path) -> tuple[object, list[Pose2]]:
+    """Map store of one street of WORLD; returns (sample generator, route poses)."""
+    from radar_lidar_loc.mapping.build import LidarSweep, MapBuildConfig, build_map_from_frames
+    from radar_lidar_loc.sim.samples import SampleGenerator
+
+    gen = SampleGenerator(*WORLD)
+    poses = route_poses(gen)
+    rng = np.random.default_rng(1)
+    boxes = gen.cars(0, t_s=0.0, near=poses[len(poses) // 2])
+    sweeps = [LidarSweep(int(i * 1e8), gen.lidar_scan(p, cars=boxes, rng=rng), p) for i, p in enumerate(poses)]
+    radar = [_RadarFrame(int(i * 1e8), gen.radar_scan(poses[i], day=0, cars=boxes, rng=rng))
+             for i in range(0, len(poses), 8)]
+    build_map_from_frames(sweeps, out, gen.base_to_lidar, gen.lidar_params.mount_height_m, 1.3,
+                          MapBuildConfig(), radar_frames=iter(radar), progress=False)
+    return gen, poses
+
+
+@pytest.fixture(scope="module")
+def small_map(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pr_map") / "map"
+    gen, poses = build_small_map(out)
+    return out, gen, poses
+
+
+@pytest.mark.slow
+def test_localizes_a_query_day_radar_scan(small_map, tmp_path):
+    from radar_lidar_loc.mapping import MapStore
+
+    src, gen, poses = small_map
+    mdir = tmp_path / "map"
+    shutil.copytree(src, mdir)
+    gl = GlobalLocalizer(MapStore(mdir))
+    assert gl.cache_file is not None and gl.cache_file.name == f"descriptors_{gl.model.hash}.npz"
+    hits, yaw_err = 0, []
+    queries = [poses[i] for i in range(60, len(poses) - 60, 15)]
+    for k, truth in enumerate(queries):
+        # A query-day pose: 0.8 m off the mapping drive's lane position, turned 20 deg.
+        q = truth @ Pose2(0.3, 0.7, math.radians(20.0 if k % 2 else -20.0))
+        scan = gen.radar_scan(q, day=1, rng=np.random.default_rng(k))
+        res = gl.localize(scan)
+        assert res.covariance.shape == (3, 3) and np.all(np.linalg.eigvalsh(res.covariance) > 0)
+        if res.pose.distance(q) <= 3.0:
+            hits += 1
+            yaw_err.append(abs(math.degrees(math.remainder(res.pose.yaw - q.yaw, 2 * math.pi))))
+    assert hits >= len(queries) - 1, f"{hits}/{len(queries)} within 3 m"
+    assert np.median(yaw_err) < 4.0
+    # The second start reads the cached descriptors instead of recomputing them.
+    before = gl.cache_file.stat().st_mtime_ns
+    gl2 = GlobalLocalizer(MapStore(mdir))
+    assert gl2.cache_file == gl.cache_file and gl.cache_file.stat().st_mtime_ns == before
+    np.testing.assert_allclose(gl2.index.descriptors, gl.index.descriptors, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_unconfident_when_thresholds_forbid_and_bad_inputs(small_map):
+    from radar_lidar_loc.mapping import MapStore
+
+    src, gen, poses = small_map
+    strict = GlobalLocalizer(MapStore(src), config=GlobalLocalizerConfig(max_descriptor_distance=1e-6))
+    res = strict.localize(gen.radar_scan(poses[100], day=1))
+    assert not res.confident and "descriptor distance" in res.reason
+    assert res.covariance[0, 0] >= 100.0**2 - 1e-6
+    scan = gen.radar_scan(poses[100], day=1)
+    scan.intensities[:] = 0.0
+    with pytest.raises(BadInputError, match="blank"):
+        strict.localize(scan)
+
+
+def test_missing_map_and_bad_weights(tmp_path):
+    from radar_lidar_loc.mapping import MapStore
+
+    with pytest.raises(BadMapError):
+        GlobalLocalizer(MapStore(tmp_path / "nowhere"))
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a weights file")
+
+    class _NoMapNeeded:  # weights are checked before the map is read
+        def keyframes(self):
+            raise AssertionError("map read before the weights were checked")
+
+    with pytest.raises(BadWeightsError, match="corrupt"):
+        GlobalLocalizer(_NoMapNeeded(), weights=bad)
+    with pytest.raises(BadWeightsError, match="does not exist"):
+        GlobalLocalizer(_NoMapNeeded(), weights=tmp_path / "missing.pt")
+    assert SHIPPED_WEIGHTS.name == "place_recognition.pt"
