@@ -26,13 +26,15 @@ class HeightBand:
 
     `z_min_m` / `z_max_m` are metres above (positive) or below (negative) the radar's mounting
     height. The released radar-to-lidar code keeps points in a band such as 0.2..0.8 m in the
-    radar frame on MulRan (REFERENCE.md); the radar's wide elevation beam sees low and high
-    objects alike, so the default here is a wider band around the radar that drops the ground
-    and the tree crowns / roofs the radar would not resolve.
+    radar frame on MulRan (REFERENCE.md); the radar's wide elevation beam (cosec^2 fill-in) sees
+    low and high objects alike, so the default here is wider: -1.6..+1.1 m, which with the
+    simulated radar at 1.9 m is 0.3..3.0 m above the ground (the band the simulator's training
+    map windows use): it drops the ground and kerbs, keeps cars, walls, trunks, fences and poles,
+    and leaves out roofs and tree crowns that the radar does not resolve.
     """
 
-    z_min_m: float = -1.0
-    z_max_m: float = 1.5
+    z_min_m: float = -1.6
+    z_max_m: float = 1.1
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.z_min_m) and np.isfinite(self.z_max_m)) or self.z_min_m >= self.z_max_m:
@@ -154,17 +156,18 @@ def voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
         raise BadInputError(f"voxel size must be positive, got {voxel_m}")
     if len(pts) == 0:
         return np.zeros((0, 3), dtype=np.float32)
-    keys = np.floor(pts[:, :3] / voxel_m).astype(np.int64)
-    lo = keys.min(axis=0)
-    dims = keys.max(axis=0) - lo + 1
-    if int(np.prod(dims)) <= _DENSE_LIMIT:
+    # Per-column work: reductions over a short inner axis are slow in numpy.
+    cols = [np.floor(pts[:, k] * (1.0 / voxel_m)).astype(np.int64) for k in range(3)]
+    lo = [int(c.min()) for c in cols]
+    dims = tuple(int(c.max()) - c_lo + 1 for c, c_lo in zip(cols, lo, strict=True))
+    if dims[0] * dims[1] * dims[2] <= _DENSE_LIMIT:
         # Dense occupancy grid over the points' box: O(N), no sort.
-        flat = np.ravel_multi_index(tuple((keys - lo).T), tuple(int(d) for d in dims))
-        occ = np.zeros(int(np.prod(dims)), dtype=bool)
+        flat = ((cols[0] - lo[0]) * dims[1] + (cols[1] - lo[1])) * dims[2] + (cols[2] - lo[2])
+        occ = np.zeros(dims[0] * dims[1] * dims[2], dtype=bool)
         occ[flat] = True
-        uniq = np.stack(np.unravel_index(np.flatnonzero(occ), tuple(int(d) for d in dims)), axis=1) + lo
+        uniq = np.stack(np.unravel_index(np.flatnonzero(occ), dims), axis=1) + np.array(lo)
     else:
-        uniq = _unpack(np.unique(_pack(keys)), 3)
+        uniq = _unpack(np.unique(_pack(np.stack(cols, axis=1))), 3)
     return ((uniq + 0.5) * voxel_m).astype(np.float32)
 
 
@@ -175,19 +178,20 @@ def max_height_cells(points: np.ndarray, cell_m: float) -> np.ndarray:
         raise BadInputError(f"cell size must be positive, got {cell_m}")
     if len(pts) == 0:
         return np.zeros((0, 3), dtype=np.float32)
-    ij = np.floor(pts[:, :2] / cell_m).astype(np.int64)
-    lo = ij.min(axis=0)
-    dims = tuple(int(d) for d in ij.max(axis=0) - lo + 1)
+    cx = np.floor(pts[:, 0] * (1.0 / cell_m)).astype(np.int64)
+    cy = np.floor(pts[:, 1] * (1.0 / cell_m)).astype(np.int64)
+    lo = (int(cx.min()), int(cy.min()))
+    dims = (int(cx.max()) - lo[0] + 1, int(cy.max()) - lo[1] + 1)
     z = pts[:, 2].astype(np.float32)
     if dims[0] * dims[1] <= _DENSE_LIMIT:
-        flat = np.ravel_multi_index(tuple((ij - lo).T), dims)
+        flat = (cx - lo[0]) * dims[1] + (cy - lo[1])
         zmax = np.full(dims[0] * dims[1], -np.inf, dtype=np.float32)
         np.maximum.at(zmax, flat, z)
         cells = np.flatnonzero(zmax > -np.inf)
-        uniq = np.stack(np.unravel_index(cells, dims), axis=1) + lo
+        uniq = np.stack(np.unravel_index(cells, dims), axis=1) + np.array(lo)
         zc = zmax[cells]
     else:
-        uniq_keys, inv = np.unique(_pack(ij), return_inverse=True)
+        uniq_keys, inv = np.unique(_pack(np.stack([cx, cy], axis=1)), return_inverse=True)
         uniq = _unpack(uniq_keys, 2)
         zc = np.full(len(uniq), -np.inf, dtype=np.float32)
         np.maximum.at(zc, inv.reshape(-1), z)

@@ -4,7 +4,7 @@
 Measures the real scans in ../shared/data/oxford-radar-sample (intensity percentiles, mean
 intensity per range decile), simulates urban scans at fixed poses (the scene geometry is
 computed once; only the rendering stage is refitted), fits `gain_db, noise_db, noise_near_db,
-noise_decay_m, span_db, range_exponent` with Nelder-Mead on common random numbers, and writes
+span_db` with Nelder-Mead on common random numbers, and writes
 them into radar_lidar_loc/sim/presets/radar_model.yaml (the file the simulator reads).
 
 Usage: .venv/bin/python scripts/calibrate_radar.py [--data DIR] [--scans N] [--iters N] [--dry-run]
@@ -29,7 +29,7 @@ from radar_lidar_loc.sim.radar_model import MODEL_FILE, RadarRenderer, load_rada
 from radar_lidar_loc.sim.samples import SampleGenerator  # noqa: E402
 
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "oxford-radar-sample"
-FITTED = ("gain_db", "noise_db", "noise_near_db", "noise_decay_m", "span_db", "range_exponent")
+FITTED = ("gain_db", "noise_db", "noise_near_db", "span_db")
 CALIBRATION_SEED = 11
 
 
@@ -39,7 +39,9 @@ def scan_stats(intensities: np.ndarray) -> dict:
     prof = x.reshape(-1, x.shape[-1]).mean(axis=0)
     return {"p50": float(np.percentile(x, 50)), "p90": float(np.percentile(x, 90)),
             "p99": float(np.percentile(x, 99)),
-            "range_deciles": [float(c.mean()) for c in np.array_split(prof, 10)]}
+            "range_deciles": [float(c.mean()) for c in np.array_split(prof, 10)],
+            # Texture: how much the mean intensity varies between azimuths (structure vs noise).
+            "azimuth_cv": float(np.std(x.reshape(-1, x.shape[-2], x.shape[-1]).mean(axis=2)) / max(float(x.mean()), 1e-6))}
 
 
 def real_stats(data_dir: Path) -> dict:
@@ -71,7 +73,8 @@ def simulated_stats(gen, geoms, model) -> dict:
 def loss(sim: dict, real: dict) -> float:
     pct = sum(np.log(max(sim[k], 1e-4) / real[k]) ** 2 for k in ("p50", "p90", "p99"))
     prof = np.log(np.maximum(sim["range_deciles"], 1e-4) / np.asarray(real["range_deciles"]))
-    return float(pct + 0.5 * (prof ** 2).sum())
+    tex = np.log(max(sim["azimuth_cv"], 1e-4) / real["azimuth_cv"]) ** 2
+    return float(pct + 0.5 * (prof ** 2).sum() + tex)
 
 
 def main() -> int:
@@ -88,9 +91,7 @@ def main() -> int:
 
     def model_of(x):
         vals = dict(zip(FITTED, x.tolist(), strict=True))
-        vals["noise_decay_m"] = float(np.clip(vals["noise_decay_m"], 2.0, 400.0))
         vals["span_db"] = float(np.clip(vals["span_db"], 10.0, 120.0))
-        vals["range_exponent"] = float(np.clip(vals["range_exponent"], 0.5, 4.0))
         return dataclasses.replace(base, **vals)
 
     def objective(x):
@@ -98,7 +99,7 @@ def main() -> int:
 
     res = minimize(objective, x0, method="Nelder-Mead",
                    options={"maxiter": args.iters, "xatol": 0.05, "fatol": 1e-4,
-                            "initial_simplex": np.vstack([x0, x0 + np.diag([6.0, 3.0, 3.0, 15.0, 8.0, 0.4])])})
+                            "initial_simplex": np.vstack([x0, x0 + np.diag([6.0, 3.0, 3.0, 8.0])])})
     fitted = model_of(res.x)
     sim = simulated_stats(gen, geoms, fitted)
     print("real      ", {k: np.round(v, 4).tolist() for k, v in real.items()})
@@ -109,10 +110,10 @@ def main() -> int:
         for k in FITTED:
             data[k] = round(float(data[k]), 3)
         header = ("# Radar model parameters read by radar_lidar_loc.sim.radar_model (see docs/simulator.md).\n"
-                  "# gain_db, noise_db, noise_near_db, noise_decay_m, span_db, range_exponent are fitted by\n"
+                  "# gain_db, noise_db, noise_near_db, span_db are fitted by\n"
                   "# scripts/calibrate_radar.py against the real Oxford sample; the rest are set by hand.\n"
-                  f"# Fit: real {({k: round(v, 4) for k, v in real.items() if k != 'range_deciles'})}, simulated "
-                  f"{({k: round(v, 4) for k, v in sim.items() if k != 'range_deciles'})}\n")
+                  f"# Fit: real {({k: round(v, 4) for k, v in real.items() if not isinstance(v, list)})}, simulated "
+                  f"{({k: round(v, 4) for k, v in sim.items() if not isinstance(v, list)})}\n")
         MODEL_FILE.write_text(header + yaml.safe_dump(data, sort_keys=False))
         print("wrote", MODEL_FILE)
     return 0

@@ -123,3 +123,91 @@ def test_missing_map_and_bad_weights(tmp_path):
     with pytest.raises(BadWeightsError, match="does not exist"):
         GlobalLocalizer(_NoMapNeeded(), weights=tmp_path / "missing.pt")
     assert SHIPPED_WEIGHTS.name == "place_recognition.pt"
+
+
+# ---------------------------------------------------------------------------------------- the node
+
+NODE = ["-m", "radar_lidar_loc.ros.global_localizer_node", "--ros-args"]
+
+
+def _env(ros_env: dict, domain: int) -> dict:
+    env = dict(ros_env)
+    env["ROS_DOMAIN_ID"] = str(domain)  # this helper's range: 130-139
+    return env
+
+
+TRIGGER_CLIENT = """
+import sys, rclpy
+from std_srvs.srv import Trigger
+rclpy.init()
+n = rclpy.create_node("test_relocalize_client")
+c = n.create_client(Trigger, "/global_localizer/relocalize")
+if not c.wait_for_service(timeout_sec=30):
+    print("NO SERVICE"); sys.exit(3)
+f = c.call_async(Trigger.Request())
+rclpy.spin_until_future_complete(n, f, timeout_sec=60)
+r = f.result()
+print("SUCCESS" if r.success else "FAILURE", r.message, flush=True)
+"""
+
+
+@pytest.mark.slow
+def test_node_publishes_pose_near_truth_rejects_bad_scans_and_relocalizes(small_map, tmp_path, ros_env, processes):
+    import json
+    import subprocess
+    import sys
+
+    from conftest import TOOLS
+
+    from radar_lidar_loc.geometry import quaternion_to_yaw
+
+    mdir, gen, poses = small_map
+    env = _env(ros_env, 131)
+    truth = poses[120] @ Pose2(0.4, 0.6, math.radians(-15.0))
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    gen.radar_scan(truth, day=1, stamp_us=1_700_000_000_000_000, rng=np.random.default_rng(7)).to_oxford_png(
+        scans / "000001.png")
+    node = processes.python([*NODE, "-p", f"map_path:={mdir}"], env)
+    pose_out = tmp_path / "pose.jsonl"
+    diag_out = tmp_path / "diag.jsonl"
+    pose_l = processes.python([str(TOOLS / "echo.py"), "/global_localization/pose",
+                               "geometry_msgs/msg/PoseWithCovarianceStamped", str(pose_out), "--qos", "latched",
+                               "--timeout", "90"], env)
+    diag_l = processes.python([str(TOOLS / "echo.py"), "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray",
+                               str(diag_out), "--timeout", "120", "--until-contains",
+                               '"key": "scans_rejected", "value": "5"'], env)
+    pub = processes.python([str(TOOLS / "publish_radar.py"), str(scans), "--bad", "--rate", "2"], env)
+    assert pose_l.wait(timeout=120) == 0, node.stdout.read() if node.poll() is not None else "no pose"
+    msg = json.loads(pose_out.read_text().splitlines()[0])
+    assert msg["header"]["frame_id"] == "map"
+    p, o = msg["pose"]["pose"]["position"], msg["pose"]["pose"]["orientation"]
+    assert math.hypot(p["x"] - truth.x, p["y"] - truth.y) <= 3.0
+    yaw = quaternion_to_yaw(o["x"], o["y"], o["z"], o["w"])
+    assert abs(math.degrees(math.remainder(yaw - truth.yaw, 2 * math.pi))) < 5.0
+    cov = np.array(msg["pose"]["covariance"]).reshape(6, 6)
+    assert 0 < cov[0, 0] < 25.0 and np.all(np.diag(cov) > 0)
+    assert pub.wait(timeout=60) == 0
+    # Five of the publisher's six bad messages are malformed (the sixth only has an older stamp,
+    # which a one-shot localizer accepts); all are rejected and counted, the node lives on.
+    assert diag_l.wait(timeout=120) == 0, "scans_rejected never reached 5"
+    assert node.poll() is None
+    client = subprocess.run([sys.executable, "-c", TRIGGER_CLIENT], env=env, capture_output=True, text=True,
+                            timeout=120)
+    assert client.stdout.startswith("SUCCESS"), client.stdout + client.stderr
+    assert "pose x=" in client.stdout
+
+
+def test_node_refuses_to_start_without_map_or_with_bad_weights(tmp_path, ros_env, processes):
+    env = _env(ros_env, 132)
+    p = processes.python([*NODE, "-p", f"map_path:={tmp_path / 'no_map'}"], env)
+    out, _ = p.communicate(timeout=60)
+    assert p.returncode == 1 and "map" in out.lower() and "fatal" in out
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\x00" * 64)
+    p = processes.python([*NODE, "-p", f"map_path:={tmp_path}", "-p", f"weights:={bad}"], env)
+    out, _ = p.communicate(timeout=60)
+    assert p.returncode == 1 and "corrupt" in out
+    p = processes.python(NODE[:2], env)
+    out, _ = p.communicate(timeout=60)
+    assert p.returncode == 1 and "map_path" in out

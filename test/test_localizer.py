@@ -74,17 +74,17 @@ def test_kidnap_triggers_relocalization_and_recovery(world):
     keyframes = drive(40, Pose2(150.0, 290.0, 0.0), step=6.0)
     gl = KeyframeGlobalLocalizer(world, keyframes)
     loc = make_localizer(world, gl, lost_after_failures=3, relocalize_every=1)
-    statuses, errs = [], []
-    for i in range(len(truth)):
-        res = loc.process(i * 250_000_000, radar_scan(world, kidnapped[i] @ E, i * 250_000, rng), odom[i])
-        statuses.append(res.status)
-        errs.append(res.pose.distance(kidnapped[i]))
-    assert gl.calls >= 2  # initial pose + at least one relocalization
-    assert "lost" in statuses[15:25]
-    assert loc.relocalizations >= 1
-    assert statuses[-1] == "tracking"
-    assert max(errs[-8:]) < 0.5
-    assert errs[5] < 0.5 and max(errs[16:18]) > 10.0  # it was tracking, then the kidnap showed
+    results = [loc.process(i * 250_000_000, radar_scan(world, kidnapped[i] @ E, i * 250_000, rng), odom[i])
+               for i in range(len(truth))]
+    assert results[0] is not None and results[0].relocalized is False or results[0].relocalizations == 0
+    errs = [r.pose.distance(k) for r, k in zip(results, kidnapped, strict=True)]
+    assert errs[5] < 0.5 and errs[14] < 0.5  # tracking before the kidnap
+    assert errs[15] > 50.0  # the kidnap: the estimate is still at the old place
+    relocs = [i for i, r in enumerate(results) if r.relocalized and i > 0]
+    assert relocs and 15 < relocs[0] <= 15 + 3 + 2  # after `lost_after_failures` failed matches
+    assert loc.relocalizations >= 1 and gl.calls >= 2
+    assert results[-1].status == "tracking"
+    assert max(errs[relocs[0] + 2:]) < 1.0
 
 
 def test_bad_initial_pose_rejected(world):

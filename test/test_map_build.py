@@ -13,7 +13,7 @@ from radar_lidar_loc.commands import build_map as build_map_cmd
 from radar_lidar_loc.datasets.session import SessionInfo, SessionWriter
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
-from radar_lidar_loc.lidar import ring_sector_occupancy
+from radar_lidar_loc.lidar import ring_sector_occupancy, voxel_downsample
 from radar_lidar_loc.mapping import MapStore
 from radar_lidar_loc.mapping.build import LidarSweep, MapBuildConfig, build_map_from_frames
 from radar_lidar_loc.mapping.submaps import SubmapConfig, keyframe_submaps
@@ -173,7 +173,7 @@ def test_failed_build_leaves_nothing(tmp_path):
 
 def test_memory_bounded_on_a_long_drive_that_returns(tmp_path):
     """A 2 km out-and-back: tiles far behind leave memory and are merged back when revisited."""
-    world_pts = np.c_[np.arange(0.0, 1000.0, 0.5), np.full(2000, 8.0), np.full(2000, 2.0)].astype(np.float32)
+    world_pts = np.c_[np.arange(1.0, 999.0, 0.25), np.full(3992, 8.0), np.full(3992, 2.0)].astype(np.float32)
 
     def frames():
         for k in range(400):  # 5 m steps out to 1000 m and back
@@ -210,5 +210,7 @@ def test_keyframe_submaps_respect_heading_change():
     left = first.occupancy[:, 60:].sum()
     right = first.occupancy[:, :60].sum()
     assert left > 0 and right == 0
-    ref = ring_sector_occupancy(np.c_[np.arange(-30.0, 60.0, 0.25) - 5.0, np.full(360, 10.0)][::2])
-    assert np.abs(first.occupancy - ref).sum() <= 0.1 * ref.sum() + 4
+    # Exactly the outbound wall's voxels seen from (5, 0): the inbound scans add nothing.
+    vox = voxel_downsample(np.c_[np.arange(-30.0, 60.0, 0.25), np.full(360, 10.0), np.full(360, 2.0)], 0.5)
+    ref = ring_sector_occupancy(vox[:, :2] - [5.0, 0.0])
+    assert np.array_equal(first.occupancy, ref)

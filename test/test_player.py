@@ -83,7 +83,7 @@ def session_path(tmp_path_factory) -> Path:
     scans = [PolarScan.from_oxford_png(p) for p in pngs]
     with SessionWriter(path, SessionInfo(provenance={"source": "test"})) as w:
         t0 = scans[0].timestamps_us[0] * 1000
-        for k in range(30):  # gt and odom at 10 Hz over the 11 scans
+        for k in range(25):  # gt and odom at 10 Hz, all before the last scan
             t = int(t0 + k * 100_000_000)
             w.write_ground_truth(t, Pose2(float(k), 0.0, 0.0))
             w.write_odom(t, Pose2(float(k), 0.1, 0.0), (10.0, 0.0, 0.0))
@@ -139,7 +139,7 @@ def test_player_replays_radar_with_recorded_timing(session_path, tmp_path, procs
     bag = _bag_radar(session_path)
     sink, out = _start_sink(procs, tmp_path, env, len(bag), 40.0)
     player = procs.start([sys.executable, "-m", "radar_lidar_loc.cli", "play", str(session_path), "--rate", "2",
-                          "--clock", "--delay", "2.0"], env)
+                          "--clock", "--wait-for-subscribers", "20"], env)
     assert player.wait(timeout=60) == 0, player.stdout.read()
     log = player.stdout.read()
     assert "[player] done: " in log and "/radar/polar 11" in log
@@ -152,7 +152,7 @@ def test_player_replays_radar_with_recorded_timing(session_path, tmp_path, procs
     span_wall = radar[-1]["t"] - radar[0]["t"]
     assert span_wall == pytest.approx(span_bag / 2.0, rel=0.25)
     gt = [r for r in rows if r["topic"] == "gt"]
-    assert len(gt) == 30 and [r["x"] for r in gt] == [float(k) for k in range(30)]
+    assert [r["x"] for r in gt] == [float(k) for k in range(25)]
     clock = np.array([r["stamp"] for r in rows if r["topic"] == "clock"])
     assert len(clock) > 20 and np.all(np.diff(clock) >= 0)
     assert clock[-1] >= bag[-1][0]
@@ -168,7 +168,7 @@ def test_player_topics_filter_offset_and_loop(session_path, tmp_path, procs):
     want = 2 * len(kept) + 1
     sink, out = _start_sink(procs, tmp_path, env, want, 40.0)
     player = procs.start(["player", str(session_path), "--topics", TOPIC_RADAR, "--rate", "4", "--loop",
-                          "--start-offset", str(offset_s), "--delay", "2.0", "--quiet", "--ros-args",
+                          "--start-offset", str(offset_s), "--wait-for-subscribers", "20", "--quiet", "--ros-args",
                           "-p", "use_sim_time:=false"], env | {"PATH": f"{Path(sys.executable).parent}:{env['PATH']}"})
     assert sink.wait(timeout=60) == 0
     assert player.poll() is None  # still looping

@@ -90,8 +90,10 @@ class KeyframeGlobalLocalizer:
             radar_kf = kf @ base_to_radar
             self.matcher.set_map(window(self.world, radar_kf, 384), radar_kf)
             r = self.matcher.match(bev, radar_kf)
-            if best is None or r.confidence > best.confidence:
+            if not r.at_edge and (best is None or r.confidence > best.confidence):
                 best = r
+        if best is None:
+            return GlobalPose(Pose2(), np.eye(3), 0.0, False, "no keyframe matched inside its search range")
         pose = best.pose @ base_to_radar.inverse()
-        ok = best.confidence >= self.min_confidence and not best.at_edge
+        ok = best.confidence >= self.min_confidence
         return GlobalPose(pose, np.diag([0.5, 0.5, 0.001]), -best.confidence, ok, f"confidence {best.confidence:.2f}")

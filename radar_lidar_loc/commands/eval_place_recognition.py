@@ -38,6 +38,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threshold", type=float, default=3.0, help="hit distance (m), default 3")
     p.add_argument("--plot", type=Path, default=None, help="recall-vs-threshold PNG (default: next to --json)")
     p.add_argument("--max-queries", type=int, default=0, help="use at most this many radar queries (0 = all)")
+    p.add_argument("--scaling-km", type=float, default=100.0,
+                   help="also time the exact descriptor search on a synthetic database of this many km of "
+                        "keyframes (0 = skip)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
 
@@ -241,5 +244,13 @@ def run(args: argparse.Namespace) -> int:
     for k, v in latency.items():
         print(f"query latency {k}: median {np.median(v):.2f} ms, p95 {np.percentile(v, 95):.2f} ms "
               f"(incl. radar ring x sector {np.median(conv_ms):.2f} ms)")
+    if args.scaling_km > 0:
+        from radar_lidar_loc.place_recognition.index import benchmark_search
+
+        dim = gl.index.dim
+        for km in sorted({1.0, 10.0, float(args.scaling_km)}):
+            b = benchmark_search(int(km * 1000.0 / spacing), dim)
+            print(f"descriptor search, synthetic {km:g} km database ({int(b['n_database'])} keyframes, "
+                  f"{b['memory_mb']:.0f} MB): median {b['median_ms']:.2f} ms, p95 {b['p95_ms']:.2f} ms")
     print(f"wrote {out} and {plot}")
     return 0

@@ -39,8 +39,9 @@ class MapBuildConfig:
     """Map building parameters (metres unless stated).
 
     `lidar_height_m` / `radar_height_m`: heights of the lidar origin and of the radar above the
-    ground under base_link; None = from session.yaml (`lidar.mount_z_m`, `lidar.radar_mount_z_m`);
-    the radar defaults to the lidar's height when the session does not say (both sit on the roof).
+    ground under base_link; None = from session.yaml (`lidar.mount_z_m`; `lidar.radar_mount_z_m`
+    or `provenance.radar_mount_z_m`); the radar defaults to the lidar's height when the session
+    does not say (both usually sit on the roof).
     """
 
     resolution_m: float = 0.25
@@ -117,8 +118,10 @@ def build_map(session_path: str | Path, out_dir: str | Path, config: MapBuildCon
         if lidar_h is None:
             raise BadInputError(f"session {session_path}: session.yaml lidar.mount_z_m (lidar height above ground) "
                                 "is missing; set it there or pass the lidar height in the build config")
-        radar_h = (config.radar_height_m if config.radar_height_m is not None
-                   else _num(info.lidar, "radar_mount_z_m", lidar_h))
+        radar_h = config.radar_height_m
+        if radar_h is None:  # session.yaml: lidar.radar_mount_z_m, or provenance.radar_mount_z_m
+            radar_h = _num(info.lidar, "radar_mount_z_m", None)
+            radar_h = radar_h if radar_h is not None else _num(info.provenance, "radar_mount_z_m", lidar_h)
         radar = session.radar_frames() if session.has(TOPIC_RADAR) else None
         frames = (LidarSweep(f.stamp_ns, f.points, f.gt) for f in session.lidar_frames())
         source = {"path": str(Path(session_path).resolve()), "provenance": info.provenance}
@@ -194,9 +197,10 @@ def build_map_from_frames(frames: Iterable[LidarSweep], out_dir: str | Path, bas
                 pts = np.asarray(f.points, dtype=np.float32)
                 if pts.ndim != 2 or pts.shape[1] < 3:
                     raise BadInputError(f"lidar sweep at {f.stamp_ns} ns has shape {pts.shape}, expected (N, >=3)")
-                pts = pts[np.all(np.isfinite(pts[:, :3]), axis=1)]
-                rng = np.hypot(pts[:, 0], pts[:, 1])
-                pts = pts[(rng >= config.min_range_m) & (rng < config.max_range_m)]
+                x, y = pts[:, 0], pts[:, 1]
+                r2 = x * x + y * y  # NaN compares False: non-finite points drop out here too
+                keep = (r2 >= config.min_range_m ** 2) & (r2 < config.max_range_m ** 2) & np.isfinite(pts[:, 2])
+                pts = pts[keep]
                 world = np.empty((len(pts), 3), dtype=np.float32)
                 world[:, :2] = (f.gt @ base_to_lidar).transform_points(pts[:, :2])
                 world[:, 2] = pts[:, 2] + lidar_height_m

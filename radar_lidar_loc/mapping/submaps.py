@@ -43,6 +43,7 @@ class SubmapConfig:
     max_range_m: float = 80.0
     min_points: int = 3
     inner_rings_zeroed: int = 2
+    min_height_m: float = 0.25  # Scan Context heights below this (ground and its noise) count as empty
 
     def __post_init__(self) -> None:
         for name in ("radius_m", "voxel_m", "chunk_length_m", "max_range_m", "max_heading_change_deg"):
@@ -98,8 +99,8 @@ class SubmapAccumulator:
             turn = abs(float(wrap_angle(base_pose.yaw - first_pose.yaw)))
             if travel_m - first_travel >= cfg.chunk_length_m or turn > math.radians(cfg.chunk_max_turn_deg):
                 self._close_chunk()
-        # Cells at or below the ground cannot raise a max height above 0 (Scan Context's empty value).
-        high = all_xyz[all_xyz[:, 2] > 0.0]
+        # Ground returns (and their noise) would only write ~0 into Scan Context cells: skip them.
+        high = all_xyz[all_xyz[:, 2] >= cfg.min_height_m]
         self._pending.append((base_pose, float(travel_m), voxel_downsample(banded_xyz, cfg.voxel_m),
                               max_height_cells(high, cfg.voxel_m)))
 

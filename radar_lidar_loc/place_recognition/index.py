@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -118,3 +119,21 @@ def save_cache(keyframes_dir: str | Path, weights_hash: str, cache: DescriptorCa
         tmp.unlink(missing_ok=True)
         return None
     return path
+
+
+def benchmark_search(n_database: int, dim: int = 1024, n_queries: int = 50, k: int = 10,
+                     seed: int = 0) -> dict[str, float]:
+    """Median / p95 search time (ms) of `DescriptorIndex` over a synthetic database of random
+    unit-norm descriptors (n_database x dim, e.g. 100 km of keyframes every 2 m = 50 000)."""
+    rng = np.random.default_rng(seed)
+    db = rng.standard_normal((n_database, dim), dtype=np.float32)
+    db /= np.linalg.norm(db, axis=1, keepdims=True)
+    index = DescriptorIndex(db)
+    q = db[rng.integers(0, n_database, n_queries)] + 0.05 * rng.standard_normal((n_queries, dim), dtype=np.float32)
+    times = []
+    for row in q:
+        t0 = time.perf_counter()
+        index.search(row, k)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return {"n_database": float(n_database), "median_ms": float(np.median(times)),
+            "p95_ms": float(np.percentile(times, 95)), "memory_mb": db.nbytes / 1e6}

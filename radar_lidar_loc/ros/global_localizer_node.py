@@ -22,7 +22,8 @@ from std_srvs.srv import Trigger
 
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
-from radar_lidar_loc.place_recognition.localizer import GlobalLocalizerConfig
+from radar_lidar_loc.nn.weights import load_weights
+from radar_lidar_loc.place_recognition.localizer import SHIPPED_WEIGHTS, GlobalLocalizerConfig
 from radar_lidar_loc.radar import PolarScan, RadarInputConfig
 from radar_lidar_loc.ros.common import (
     DiagnosticsReporter,
@@ -80,6 +81,8 @@ class GlobalLocalizerNode:
         self.params = self.cfg.radar.params()
         self.base_to_radar = Pose2(self.cfg.base_to_radar_x, self.cfg.base_to_radar_y, self.cfg.base_to_radar_yaw)
         t0 = time.perf_counter()
+        # Weights first: a bad weights file is reported even when the map is also wrong.
+        load_weights(self.cfg.weights or SHIPPED_WEIGHTS)
         store = MapStore(self.cfg.map_path)
         self.localizer = GlobalLocalizer(store, self.cfg.weights or None, self.cfg.localizer)
         self.log = ThrottledLog(self.node, 5.0)

@@ -105,6 +105,20 @@ class Player:
         self.sent: dict[str, int] = dict.fromkeys(available, 0)
         self.progress = _Progress((self.bag_end_ns - self.start_ns) * 1e-9, progress)
 
+    def wait_for_subscribers(self, timeout_s: float) -> bool:
+        """Wait (up to `timeout_s`) until every played topic has a matched subscription."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and rclpy.ok():
+            if all(p.get_subscription_count() > 0 for p in self.publishers.values()):
+                time.sleep(0.2)  # matched on our side; give the other side a moment as well
+                return True
+            time.sleep(0.05)
+        missing = [t for t, p in self.publishers.items() if p.get_subscription_count() == 0]
+        if missing:
+            print(f"[player] no subscriber after {timeout_s:.1f} s on {', '.join(missing)}; playing anyway",
+                  file=sys.stderr, flush=True)
+        return not missing
+
     def _publish_clock(self, bag_ns: int) -> None:
         if self.clock_pub is not None:
             self._clock_msg.clock.sec = int(bag_ns // 1_000_000_000)
@@ -200,6 +214,8 @@ def run_player(args: argparse.Namespace) -> int:
     try:
         player = Player(node, args.session, rate=args.rate, clock=args.clock, loop=args.loop, topics=args.topics,
                         start_offset_s=args.start_offset, progress=not args.quiet)
+        if args.wait_for_subscribers > 0:
+            player.wait_for_subscribers(args.wait_for_subscribers)
         if args.delay > 0:
             time.sleep(args.delay)
         sent = player.run()

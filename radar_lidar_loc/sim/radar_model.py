@@ -46,7 +46,7 @@ class RadarModelParams:
     beam_azimuth_fwhm_deg: float = 1.8
     elevation_fwhm_deg: float = 1.8
     fill_in_min_deg: float = -25.0  # cosec^2 fill-in down to this elevation
-    fill_in_level: float = 0.5  # gain of the fill-in relative to cosec^2 continuity
+    fill_in_level: float = 1.0  # gain of the fill-in relative to cosec^2 continuity
     slab_edges_deg: list[float] = field(default_factory=lambda: [-25.0, -14.0, -8.0, -4.5, -2.5, -1.2, -0.4,
                                                                  0.4, 1.2, 2.5, 5.0])
     sample_step_bins: int = 6  # ray-march step in range bins
@@ -101,7 +101,8 @@ def _slab_gains(p: RadarModelParams) -> tuple[np.ndarray, np.ndarray, np.ndarray
     cosec[below] = p.fill_in_level * (np.sin(e_c) / np.sin(-centres[below])) ** 2
     cosec[centres < np.deg2rad(p.fill_in_min_deg)] = 0.0
     one_way = np.maximum(main, cosec)
-    return edges[:-1].astype(np.float32), edges[1:].astype(np.float32), (one_way ** 2).astype(np.float32)
+    # The pattern is taken as the two-way gain (the cosec^2 shape is what the antenna is designed for).
+    return edges[:-1].astype(np.float32), edges[1:].astype(np.float32), np.maximum(one_way, 1e-3).astype(np.float32)
 
 
 def radar_geometry(world: World, radar_pose: Pose2, velocity: tuple[float, float, float], cars: Boxes,

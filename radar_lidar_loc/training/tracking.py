@@ -39,10 +39,10 @@ class TrackingTrainConfig:
     presets: list[str] = field(default_factory=lambda: ["urban", "riverside", "campus"])
     train_seeds: list[int] = field(default_factory=lambda: [1, 2])
     val_seeds: list[int] = field(default_factory=lambda: [900])
-    train_pairs: int = 400
-    val_pairs: int = 45
+    train_pairs: int = 320
+    val_pairs: int = 30
     epochs: int = 4
-    cluster_radius_m: float = 40.0
+    cluster_radius_m: float = 25.0
     batch: int = 4
     lr: float = 2e-3
     lr_decay: float = 0.8

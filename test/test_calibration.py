@@ -1,0 +1,29 @@
+"""Simulated urban radar against the real Oxford sample: percentiles and range profile."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "oxford-radar-sample"
+sys.path.insert(0, str(REPO / "scripts"))
+
+
+@pytest.mark.skipif(not (DATA / "radar").is_dir(), reason="real Oxford sample not present")
+def test_simulated_urban_scans_match_real_statistics():
+    import calibrate_radar as cal
+
+    from radar_lidar_loc.sim.samples import SampleGenerator
+
+    real = cal.real_stats(DATA)
+    gen = SampleGenerator("urban", 21)
+    rng = np.random.default_rng(3)
+    sims = [gen.radar_scan(gen.random_road_pose(rng), (8.0, 0.0, 0.0), rng=rng).intensities for _ in range(3)]
+    sim = cal.scan_stats(np.stack(sims))
+    for k in ("p50", "p90", "p99"):
+        assert abs(sim[k] / real[k] - 1) < 0.3, (k, sim[k], real[k])
+    assert np.corrcoef(sim["range_deciles"], real["range_deciles"])[0, 1] > 0.9
