@@ -214,3 +214,21 @@ def test_keyframe_submaps_respect_heading_change():
     vox = voxel_downsample(np.c_[np.arange(-30.0, 60.0, 0.25), np.full(360, 10.0), np.full(360, 2.0)], 0.5)
     ref = ring_sector_occupancy(vox[:, :2] - [5.0, 0.0])
     assert np.array_equal(first.occupancy, ref)
+
+
+def test_keyframes_follow_the_trajectory_when_lidar_is_sparse(tmp_path):
+    """Lidar at 2 Hz (5 m apart) with 20 Hz ground truth: keyframes are still every 2 m."""
+    world = street_points()
+    gt = list(drive(400, rate=20.0))  # 20 Hz, 10 m/s, ~200 m
+    stamps = np.array([s for s, _ in gt])
+    poses = np.array([p.as_array() for _, p in gt])
+    sweeps = (LidarSweep(s, lidar_sweep(world, p), p) for s, p in gt[::10])
+    rep = build_map_from_frames(sweeps, tmp_path / "map", EXT, LIDAR_H, LIDAR_H, progress=False,
+                                trajectory=(stamps, poses))
+    kd = MapStore(tmp_path / "map").keyframe_data()
+    assert rep.frames == 40 and 98 <= rep.keyframes <= 101
+    steps = np.hypot(*np.diff(kd.poses[:, :2], axis=0).T)
+    assert np.allclose(steps, 2.0, atol=0.05)
+    # A keyframe between two sweeps still sees the left wall in its submap.
+    k = 51
+    assert kd.occupancy[k][int((WALL_Y[0] - kd.poses[k, 1]) / 2), 88:93].any()

@@ -181,14 +181,17 @@ def test_player_topics_filter_offset_and_loop(session_path, tmp_path, procs):
     assert sum(1 for a, b in zip(stamps[:-1], stamps[1:], strict=True) if b < a) >= 1  # time jumped back
 
 
-def test_player_bad_input(session_path, tmp_path):
-    env = _env(113)
-    run = subprocess.run([sys.executable, "-m", "radar_lidar_loc.cli", "play", str(tmp_path / "nope")], env=env,
-                         capture_output=True, text=True, timeout=60)
-    assert run.returncode == 2 and "does not exist" in run.stderr
-    run = subprocess.run([sys.executable, "-m", "radar_lidar_loc.cli", "play", str(session_path), "--topics",
-                          "/nope"], env=env, capture_output=True, text=True, timeout=60)
-    assert run.returncode == 2 and "/nope" in run.stderr and TOPIC_GT in run.stderr and TOPIC_ODOM in run.stderr
-    run = subprocess.run([sys.executable, "-m", "radar_lidar_loc.cli", "play", str(session_path), "--start-offset",
-                          "100"], env=env, capture_output=True, text=True, timeout=60)
-    assert run.returncode == 2 and "past the bag's end" in run.stderr
+def test_player_bad_input(session_path, tmp_path, capsys, monkeypatch):
+    from radar_lidar_loc.cli import main as rll
+
+    for key, value in _env(113).items():
+        monkeypatch.setenv(key, value)
+    assert rll(["play", str(tmp_path / "nope")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert rll(["play", str(session_path), "--topics", "/nope"]) == 2
+    err = capsys.readouterr().err
+    assert "/nope" in err and TOPIC_GT in err and TOPIC_ODOM in err
+    assert rll(["play", str(session_path), "--start-offset", "100"]) == 2
+    assert "past the bag's end" in capsys.readouterr().err
+    assert rll(["play", str(session_path), "--rate", "0"]) == 2
+    assert "--rate must be positive" in capsys.readouterr().err

@@ -127,7 +127,7 @@ def build_map(session_path: str | Path, out_dir: str | Path, config: MapBuildCon
         source = {"path": str(Path(session_path).resolve()), "provenance": info.provenance}
         return build_map_from_frames(frames, out_dir, info.base_to_lidar, lidar_h, radar_h, config,
                                      radar_frames=radar, source=source, force=force, progress=progress,
-                                     total=session.topics.get(TOPIC_LIDAR))
+                                     total=session.topics.get(TOPIC_LIDAR), trajectory=session.ground_truth())
 
 
 def _num(d: dict, key: str, default: float | None) -> float | None:
@@ -151,7 +151,8 @@ def _check_output(out_dir: Path, force: bool) -> None:
 def build_map_from_frames(frames: Iterable[LidarSweep], out_dir: str | Path, base_to_lidar: Pose2,
                           lidar_height_m: float, radar_height_m: float, config: MapBuildConfig | None = None, *,
                           radar_frames: Iterator | None = None, source: dict | None = None, force: bool = False,
-                          progress: bool = True, total: int | None = None) -> BuildReport:
+                          progress: bool = True, total: int | None = None,
+                          trajectory: tuple[np.ndarray, np.ndarray] | None = None) -> BuildReport:
     """The map builder on any stream of sweeps (the session reader, a converter, a test).
 
     Args:
@@ -160,6 +161,8 @@ def build_map_from_frames(frames: Iterable[LidarSweep], out_dir: str | Path, bas
             above the ground (m) of the lidar origin and the radar.
         radar_frames: optional time-ordered frames with `stamp_ns` and `scan` (PolarScan) for the
             keyframes' radar images (zeros without).
+        trajectory: optional (stamps_ns, poses (N, 3)) ground truth of the drive; keyframes are
+            spaced along it (a sparse lidar, e.g. 2 Hz, would otherwise space them by its sweeps).
     """
     from tqdm import tqdm
 
@@ -209,7 +212,7 @@ def build_map_from_frames(frames: Iterable[LidarSweep], out_dir: str | Path, bas
                 bar.set_postfix(tiles=tiles.resident, km=f"{report.distance_m / 1000:.2f}", refresh=False)
                 yield f.stamp_ns, f.gt, inband, world
 
-        for kf in keyframe_submaps(scans(), config.keyframe_spacing_m, sub):
+        for kf in keyframe_submaps(scans(), config.keyframe_spacing_m, sub, trajectory):
             r = radar.at(kf.stamp_ns)
             kf_writer.add(kf.index, kf.pose, kf.occupancy, kf.max_height,
                           r if r is not None else np.zeros((sub.rings, sub.sectors), np.float32))

@@ -178,25 +178,63 @@ class SubmapKeyframe:
     max_height: np.ndarray  # (rings, sectors)
 
 
+def keyframe_schedule(stamps_ns: np.ndarray, poses: np.ndarray, spacing_m: float) -> list[tuple[int, Pose2, float]]:
+    """(stamp_ns, pose, travel_m) every `spacing_m` of travel along a trajectory (poses (N, 3) map
+    frame, interpolated between samples), starting at its first pose."""
+    if not spacing_m > 0:
+        raise BadInputError(f"keyframe spacing must be positive, got {spacing_m}")
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    if len(stamps) == 0:
+        return []
+    cum = np.r_[0.0, np.cumsum(np.hypot(*np.diff(poses[:, :2], axis=0).T))]
+    targets = np.arange(0.0, cum[-1] + 1e-9, spacing_m)
+    rel = (stamps - stamps[0]).astype(np.float64)
+    # Stamps (relative, ns) at which the travelled distance reaches each target.
+    t = np.interp(targets, cum, rel) if cum[-1] > 0 else np.zeros(1)
+    from radar_lidar_loc.geometry import interpolate_poses
+
+    at = interpolate_poses(rel, poses, t)
+    return [(int(stamps[0] + round(ti)), Pose2.from_array(p), float(d))
+            for ti, p, d in zip(t, at, targets[: len(t)], strict=True)]
+
+
+def trajectory_travel(stamps_ns: np.ndarray, poses: np.ndarray):
+    """A function stamp_ns -> distance travelled (m) along the trajectory up to that time."""
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    cum = np.r_[0.0, np.cumsum(np.hypot(*np.diff(poses[:, :2], axis=0).T))]
+    rel = (stamps - stamps[0]).astype(np.float64)
+    return lambda stamp_ns: float(np.interp(float(stamp_ns - stamps[0]), rel, cum))
+
+
 def keyframe_submaps(scans: Iterable[tuple[int, Pose2, np.ndarray, np.ndarray]], spacing_m: float = 2.0,
-                     config: SubmapConfig = SubmapConfig()) -> Iterator[SubmapKeyframe]:
+                     config: SubmapConfig = SubmapConfig(),
+                     trajectory: tuple[np.ndarray, np.ndarray] | None = None) -> Iterator[SubmapKeyframe]:
     """Keyframes every `spacing_m` of travel along a drive, each with its submap's ring x sector images.
 
     `scans` yields (stamp_ns, base_pose, banded_xyz, all_xyz) in drive order (points map frame,
-    z above ground). A keyframe is yielded once the drive has gone `radius_m` past it (or at the
-    end), so memory holds about 2 * radius_m of drive, however long the drive is.
+    z above ground). With `trajectory` = (stamps_ns, poses (N, 3)) (the drive's ground truth,
+    usually denser than the lidar), keyframes are placed along it; otherwise at scan poses. A
+    keyframe is yielded once the drive has gone `radius_m` past it (or at the end), so memory
+    holds about 2 * radius_m of drive, however long the drive is.
     """
     if not spacing_m > 0:
         raise BadInputError(f"keyframe spacing must be positive, got {spacing_m}")
     acc = SubmapAccumulator(config)
-    pending: list[tuple[int, int, Pose2, float]] = []  # (index, stamp, pose, travel)
+    # (index, stamp, pose, travel) of keyframes not yet yielded; `future` = not yet reached by the scans.
+    pending: list[tuple[int, int, Pose2, float]] = []
+    future: list[tuple[int, Pose2, float]] = []
+    travel_of = None
+    if trajectory is not None:
+        future = keyframe_schedule(trajectory[0], trajectory[1], spacing_m)
+        travel_of = trajectory_travel(trajectory[0], trajectory[1])
     travel = 0.0
     last_pose: Pose2 | None = None
     last_kf_travel = -math.inf
     n = 0
 
     def ready(upto: float) -> Iterator[SubmapKeyframe]:
-        nonlocal pending
         while pending and pending[0][3] + config.radius_m <= upto:
             idx, stamp, pose, _ = pending.pop(0)
             occ, maxh = acc.ring_sector(pose)
@@ -204,14 +242,24 @@ def keyframe_submaps(scans: Iterable[tuple[int, Pose2, np.ndarray, np.ndarray]],
         acc.prune((pending[0][3] if pending else upto) - config.radius_m - config.chunk_length_m)
 
     for stamp_ns, pose, banded, all_pts in scans:
-        if last_pose is not None:
-            travel += pose.distance(last_pose)
+        if travel_of is not None:
+            travel = travel_of(stamp_ns)
+            while future and future[0][2] <= travel + config.radius_m:
+                st, kp, kt = future.pop(0)
+                pending.append((n, st, kp, kt))
+                n += 1
+        else:
+            if last_pose is not None:
+                travel += pose.distance(last_pose)
+            if travel - last_kf_travel >= spacing_m - 1e-9:
+                pending.append((n, int(stamp_ns), pose, travel))
+                n += 1
+                last_kf_travel = travel
         last_pose = pose
-        if travel - last_kf_travel >= spacing_m - 1e-9:
-            pending.append((n, int(stamp_ns), pose, travel))
-            n += 1
-            last_kf_travel = travel
         acc.add(pose, travel, banded, all_pts)
         yield from ready(acc.travel_fed)
+    for st, kp, kt in future:
+        pending.append((n, st, kp, kt))
+        n += 1
     acc.flush()
     yield from ready(math.inf)

@@ -232,6 +232,8 @@ def run_player(args: argparse.Namespace) -> int:
         if rclpy.ok():
             rclpy.shutdown()
         if profile is not None:
+            for v in _PROFILE_VARS:  # the process may go on (rll in-process): leave no dangling path
+                os.environ.pop(v, None)
             os.unlink(profile)
 
 

@@ -2,9 +2,9 @@
 
 usage: python -m radar_lidar_loc.ros.pose_recorder OUT_PREFIX [--topic /radar_pose]
 
-Writes `OUT_PREFIX.tum` (one line per pose: `t x y z qx qy qz qw`, map frame, t in seconds of the
-header stamp) and `OUT_PREFIX.csv` (`stamp_ns,x,y,yaw,var_x,var_y,var_yaw`), flushed per message,
-until interrupted (SIGINT / SIGTERM).
+Writes `OUT_PREFIX.csv` (`stamp_ns,x,y,yaw,var_x,var_y,var_yaw`: header stamp, map frame, m, rad,
+variances) flushed per message, until interrupted (SIGINT / SIGTERM). `rll demo` turns it into
+TUM with `evaluation.tum.write_tum`.
 """
 
 from __future__ import annotations
@@ -23,24 +23,20 @@ from radar_lidar_loc.ros.common import pose_from_msg, reliable_qos, stamp_to_ns
 class PoseRecorder(Node):
     def __init__(self, prefix: str, topic: str) -> None:
         super().__init__("pose_recorder")
-        self._tum = open(f"{prefix}.tum", "w")
         self._csv = open(f"{prefix}.csv", "w")
         self._csv.write("stamp_ns,x,y,yaw,var_x,var_y,var_yaw\n")
         self.count = 0
         self.create_subscription(PoseWithCovarianceStamped, topic, self._on_pose, reliable_qos(100))
+        self.get_logger().info(f"recorder ready: recording {topic} to {prefix}.csv")
 
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         pose, cov = pose_from_msg(msg, "map")
         ns = stamp_to_ns(msg.header.stamp)
-        p, o = msg.pose.pose.position, msg.pose.pose.orientation
-        self._tum.write(f"{ns * 1e-9:.9f} {p.x:.6f} {p.y:.6f} {p.z:.6f} {o.x:.9f} {o.y:.9f} {o.z:.9f} {o.w:.9f}\n")
         self._csv.write(f"{ns},{pose.x:.6f},{pose.y:.6f},{pose.yaw:.9f},{cov[0, 0]:.6g},{cov[1, 1]:.6g},{cov[2, 2]:.6g}\n")
-        self._tum.flush()
         self._csv.flush()
         self.count += 1
 
     def close(self) -> None:
-        self._tum.close()
         self._csv.close()
 
 
@@ -59,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        node.get_logger().info(f"recorded {node.count} poses to {args.prefix}.tum")
+        node.get_logger().info(f"recorded {node.count} poses to {args.prefix}.csv")
         node.close()
         node.destroy_node()
         if rclpy.ok():
