@@ -32,6 +32,17 @@ def profile_path() -> Path:
     raise RllError(f"Fast DDS profile {FASTDDS_PROFILE} not found: reinstall the package")
 
 
+def use_large_message_profile() -> None:
+    """Select the shipped Fast DDS profile in this process (before `rclpy.init`) unless the user
+    chose a profile or another RMW. Radar scans are 1.5 MB: the default 512 KB shared-memory
+    segment would send them as UDP fragments, which best-effort delivery loses."""
+    if any(os.environ.get(v) for v in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")):
+        return
+    if os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
+        return
+    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile_path())
+
+
 def ros_environment(domain_id: int | None = None) -> dict[str, str]:
     """Environment for node processes: loopback discovery, an own domain id, the DDS profile."""
     env = dict(os.environ)

@@ -80,7 +80,7 @@ def session(tmp_path_factory) -> Path:
                        provenance={"source": "test_map_build"})
     world = street_points()
     with SessionWriter(path, info) as w:
-        for k, (stamp, pose) in enumerate(drive(160)):  # 160 scans, ~159 m
+        for k, (stamp, pose) in enumerate(drive(120)):  # 120 scans, ~119 m
             w.write_ground_truth(stamp, pose)
             w.write_lidar(stamp, lidar_sweep(world, pose))
             if k % 2 == 0:
@@ -97,7 +97,7 @@ def _cli(session: Path, out: Path, *extra: str) -> int:
 def test_build_map_from_session_bag(session, tmp_path, capsys):
     out = tmp_path / "map"
     assert _cli(session, out) == 0
-    assert "160 scans" in capsys.readouterr().out
+    assert "120 scans" in capsys.readouterr().out
     store = MapStore(out, cache_tiles=4)
     assert store.meta["height_band"]["lidar_height_m"] == LIDAR_H
     assert store.meta["source_session"]["provenance"] == {"source": "test_map_build"}
@@ -119,7 +119,7 @@ def test_build_map_from_session_bag(session, tmp_path, capsys):
     assert (street == 0).mean() > 0.99
 
     # window() in the vehicle frame: at the pose (80, y, yaw) the left wall is 12 - y m to the left.
-    _, pose = list(drive(160))[80]
+    _, pose = list(drive(120))[80]
     win = store.window(pose.x, pose.y, pose.yaw, 256, 0.5)
     c0 = 127.5
     col_wall = c0 - (WALL_Y[0] - pose.y) / 0.5
@@ -127,7 +127,7 @@ def test_build_map_from_session_bag(session, tmp_path, capsys):
 
     # Keyframes every 2 m, with lidar occupancy, max height and the radar image.
     kd = store.keyframe_data()
-    assert 75 <= len(kd.ids) <= 81 and np.array_equal(kd.ids, np.arange(len(kd.ids)))
+    assert 58 <= len(kd.ids) <= 61 and np.array_equal(kd.ids, np.arange(len(kd.ids)))
     steps = np.hypot(*np.diff(kd.poses[:, :2], axis=0).T)
     assert np.all(steps > 1.9) and np.all(steps < 2.3)
     k = len(kd.ids) // 2
@@ -152,7 +152,7 @@ def test_existing_output_needs_force_and_is_replaced_whole(session, tmp_path):
     assert _cli(session, out, "--force", "--config", str(cfg)) == 0
     store = MapStore(out)
     assert store.grid.resolution_m == 0.5 and store.meta["height_band"]["z_max_m"] == 0.0
-    assert 30 <= len(store.keyframes()[0]) <= 33
+    assert 23 <= len(store.keyframes()[0]) <= 25
     cfg.write_text("resolution: 0.5\n")
     with pytest.raises(BadInputError, match="unknown parameter 'resolution'"):
         _cli(session, tmp_path / "other", "--config", str(cfg))

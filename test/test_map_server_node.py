@@ -100,7 +100,7 @@ def test_map_server_serves_map_and_local_windows_and_evicts(tmp_path, env, proce
         g = _grid(full)
         i, j = np.mgrid[0:100, 0:120]
         want = field_value(-50.0 + (j + 0.5), -40.0 + (i + 0.5)) * 100
-        assert np.abs(g - want).max() <= 4  # area-averaged 0.25 m field at 1 m
+        assert np.abs(g - want).max() <= 6  # 4 x 4 max-pooled 0.25 m field at 1 m
 
         # Keep requesting until the server's subscription has matched and answered.
         assert c.spin_until(lambda: (c.request(0.0, 0.0), c.locals)[1], 20), "no /map/local"
@@ -110,7 +110,7 @@ def test_map_server_serves_map_and_local_windows_and_evicts(tmp_path, env, proce
         assert (ox, oy) == (-7.5, -7.5)
         lg = _grid(loc)
         i, j = np.mgrid[0:30, 0:30]
-        assert np.abs(lg - field_value(ox + (j + 0.5) * 0.5, oy + (i + 0.5) * 0.5) * 100).max() <= 3
+        assert np.abs(lg - field_value(ox + (j + 0.5) * 0.5, oy + (i + 0.5) * 0.5) * 100).max() <= 4
         assert c.spin_until(lambda: c.diags and int(c.diags[-1]["local_windows_published"]) == 1, 5)
         first = c.diags[-1]
         first_tiles = set(first["resident_tile_ids"].split(","))

@@ -138,7 +138,8 @@ def test_player_replays_radar_with_recorded_timing(session_path, tmp_path, procs
     env = _env(111)
     bag = _bag_radar(session_path)
     sink, out = _start_sink(procs, tmp_path, env, len(bag), 40.0)
-    player = procs.start([sys.executable, "-m", "radar_lidar_loc.cli", "play", str(session_path), "--rate", "2",
+    # the `player` executable (rll play is the same code: test_player_bad_input runs it in-process)
+    player = procs.start([sys.executable, "-m", "radar_lidar_loc.ros.player_node", str(session_path), "--rate", "2",
                           "--clock", "--wait-for-subscribers", "20"], env)
     assert player.wait(timeout=60) == 0, player.stdout.read()
     log = player.stdout.read()

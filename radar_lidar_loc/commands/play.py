@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--delay", type=float, default=0.0, metavar="S",
                         help="wait S seconds after creating the publishers (lets subscribers discover them)")
     parser.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
-                        help="before playing, wait up to S seconds until every played topic has a subscriber")
+                        help="before playing, wait up to S seconds for a subscriber (on /radar/polar if played)")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
 

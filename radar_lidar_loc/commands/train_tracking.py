@@ -17,9 +17,11 @@ from radar_lidar_loc.errors import BadInputError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from radar_lidar_loc.nn.tracking_net import DEFAULT_TRACKING_WEIGHTS
+    # The default path without importing torch (keeps `rll --help` fast); equals
+    # nn.tracking_net.DEFAULT_TRACKING_WEIGHTS.
+    from radar_lidar_loc.nn.weights import WEIGHTS_DIR
 
-    parser.add_argument("--out", type=Path, default=DEFAULT_TRACKING_WEIGHTS, help="weights file to write")
+    parser.add_argument("--out", type=Path, default=WEIGHTS_DIR / "tracking.pt", help="weights file to write")
     parser.add_argument("--config", type=Path, help="YAML with TrackingTrainConfig fields")
     parser.add_argument("--presets", nargs="+", help="world presets (default: urban riverside campus)")
     parser.add_argument("--seeds", type=int, nargs="+", help="training world seeds (< 1000)")

@@ -27,6 +27,7 @@ from rclpy.node import Node
 from radar_lidar_loc.commands.play import add_arguments as add_player_arguments
 from radar_lidar_loc.datasets.session import TOPIC_LIDAR, TOPIC_RADAR, Session
 from radar_lidar_loc.errors import BadInputError, RllError
+from radar_lidar_loc.launching import use_large_message_profile
 from radar_lidar_loc.ros.common import reliable_qos, sensor_qos
 
 SENSOR_TOPICS = (TOPIC_RADAR, TOPIC_LIDAR)
@@ -106,18 +107,17 @@ class Player:
         self.progress = _Progress((self.bag_end_ns - self.start_ns) * 1e-9, progress)
 
     def wait_for_subscribers(self, timeout_s: float) -> bool:
-        """Wait (up to `timeout_s`) until every played topic has a matched subscription."""
+        """Wait (up to `timeout_s`) for a matched subscription: on the radar topic when it is
+        played (what the localization nodes need), else on any played topic."""
+        watched = [self.publishers[TOPIC_RADAR]] if TOPIC_RADAR in self.publishers else list(self.publishers.values())
         end = time.monotonic() + timeout_s
         while time.monotonic() < end and rclpy.ok():
-            if all(p.get_subscription_count() > 0 for p in self.publishers.values()):
+            if any(p.get_subscription_count() > 0 for p in watched):
                 time.sleep(0.2)  # matched on our side; give the other side a moment as well
                 return True
             time.sleep(0.05)
-        missing = [t for t, p in self.publishers.items() if p.get_subscription_count() == 0]
-        if missing:
-            print(f"[player] no subscriber after {timeout_s:.1f} s on {', '.join(missing)}; playing anyway",
-                  file=sys.stderr, flush=True)
-        return not missing
+        print(f"[player] no subscriber after {timeout_s:.1f} s; playing anyway", file=sys.stderr, flush=True)
+        return False
 
     def _publish_clock(self, bag_ns: int) -> None:
         if self.clock_pub is not None:
@@ -166,48 +166,12 @@ class Player:
         self.session.close()
 
 
-# Fast DDS's shared-memory segments default to 512 KB, so a 1.5 MB radar Image goes over UDP
-# fragments, and best-effort delivery then loses scans whenever a subscriber reads its socket a
-# little late (measured: 6 of 11 scans received at --rate 1 on a busy machine; 11 of 11 with this
-# profile). The sender's segment is what counts, so the player alone needs it.
-_LARGE_SHM_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <transport_descriptors>
-    <transport_descriptor><transport_id>rll_shm</transport_id><type>SHM</type>
-      <segment_size>16777216</segment_size></transport_descriptor>
-    <transport_descriptor><transport_id>rll_udp</transport_id><type>UDPv4</type></transport_descriptor>
-  </transport_descriptors>
-  <participant profile_name="rll_player" is_default_profile="true">
-    <rtps><userTransports><transport_id>rll_shm</transport_id><transport_id>rll_udp</transport_id></userTransports>
-      <useBuiltinTransports>false</useBuiltinTransports></rtps>
-  </participant>
-</profiles>
-"""
-_PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
-
-
-def _use_large_shm_segment() -> str | None:
-    """Point Fast DDS at the large-segment profile unless the user chose a profile or another RMW."""
-    import os
-    import tempfile
-
-    if any(os.environ.get(v) for v in _PROFILE_VARS):
-        return None
-    if os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
-        return None
-    fd, path = tempfile.mkstemp(prefix="rll_player_fastdds_", suffix=".xml")
-    with os.fdopen(fd, "w") as fh:
-        fh.write(_LARGE_SHM_PROFILE)
-    for v in _PROFILE_VARS:
-        os.environ[v] = path
-    return path
-
-
 def run_player(args: argparse.Namespace) -> int:
     """Run the player with parsed arguments; returns the exit code."""
-    import os
-
-    profile = _use_large_shm_segment()
+    # Fast DDS's shared-memory segments default to 512 KB, so a 1.5 MB radar Image would go over
+    # UDP fragments and best-effort delivery loses scans (measured: 6 of 11 received at --rate 1 on
+    # a busy machine; 11 of 11 with the shipped profile). The sender's segment is what counts.
+    use_large_message_profile()
     rclpy.init()
     node = rclpy.create_node("player")
     player = None
@@ -231,10 +195,6 @@ def run_player(args: argparse.Namespace) -> int:
         node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
-        if profile is not None:
-            for v in _PROFILE_VARS:  # the process may go on (rll in-process): leave no dangling path
-                os.environ.pop(v, None)
-            os.unlink(profile)
 
 
 def main(argv: list[str] | None = None) -> int:
