@@ -1,4 +1,6 @@
 # Parameters of the `tracker` node (ros2 run radar_lidar_loc tracker --ros-args --params-file ...).
+# Every field of TrackerNodeConfig / LocalizerConfig (radar_lidar_loc/tracking/localizer.py) can be
+# set here; a bad value stops the node at start with a message naming the parameter.
 tracker:
   ros__parameters:
     radar.layout: oxford          # oxford | azimuth_rows | mulran
@@ -8,3 +10,23 @@ tracker:
     radar.encoder_size: 5600
     radar.rotation_hz: 4.0
     time_jump_threshold_s: 1.0    # a stamp this far backwards is a time jump (reset), less is out of order
+    map_dir: ""                   # read a map store directly instead of /map/local ("" = use /map/local)
+    base_to_radar_x: 0.0          # radar mounting on base_link (m, m, rad)
+    base_to_radar_y: 0.0
+    base_to_radar_yaw: 0.0
+    publish_tf: false             # map -> odom TF (needs tf2_ros)
+    global_pose_max_age_s: 2.0    # a /global_localization/pose older than this (vs the scan) is not used
+    global_localizer_service: /global_localizer/relocalize
+    localizer.method: shared_embedding      # shared_embedding | handcrafted | odometry_only
+    localizer.weights: ""                   # "" = shipped radar_lidar_loc/nn/weights/tracking.pt
+    localizer.motion_compensation: true
+    localizer.min_confidence: 0.1           # 1 - normalised entropy of the candidates; below: no update
+    localizer.lost_after_failures: 5        # failed matches in a row -> lost
+    localizer.lost_position_std_m: 5.0      # position std above this -> lost
+    localizer.relocalize_every: 2           # while lost: scans between global-localization attempts
+    localizer.initial_std_m: 1.0            # /initialpose without covariance
+    localizer.initial_std_deg: 2.0
+    localizer.matcher.search_px: 12         # +-6 m at 0.5 m/px
+    localizer.matcher.rotation_step_deg: 1.5
+    localizer.matcher.rotation_steps: 4     # +-6 deg
+    localizer.filter.gate_probability: 0.999

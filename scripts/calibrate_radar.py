@@ -4,8 +4,10 @@
 Measures the real scans in ../shared/data/oxford-radar-sample (intensity percentiles, mean
 intensity per range decile), simulates urban scans at fixed poses (the scene geometry is
 computed once; only the rendering stage is refitted), fits `gain_db, noise_db, noise_near_db,
-span_db` with Nelder-Mead on common random numbers, and writes
-them into radar_lidar_loc/sim/presets/radar_model.yaml (the file the simulator reads).
+span_db, range_exponent` inside physical bounds with Nelder-Mead on common random numbers
+(percentiles, range deciles and the fraction of zero bins), and writes them into
+radar_lidar_loc/sim/presets/radar_model.yaml (the file the simulator reads). It also reports
+how far surface returns stand above the noise (the look: facades must stand well clear).
 
 Usage: .venv/bin/python scripts/calibrate_radar.py [--data DIR] [--scans N] [--iters N] [--dry-run]
 """
@@ -29,8 +31,12 @@ from radar_lidar_loc.sim.radar_model import MODEL_FILE, RadarRenderer, load_rada
 from radar_lidar_loc.sim.samples import SampleGenerator  # noqa: E402
 
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "oxford-radar-sample"
-FITTED = ("gain_db", "noise_db", "noise_near_db", "span_db")
+FITTED = ("gain_db", "noise_db", "noise_near_db", "span_db", "range_exponent")
+# Physical bounds of the fitted parameters (a fit that runs to a bound is reported).
+BOUNDS = {"gain_db": (40.0, 80.0), "noise_db": (-8.0, 10.0), "noise_near_db": (-10.0, 15.0),
+          "span_db": (60.0, 90.0), "range_exponent": (1.5, 2.5)}
 CALIBRATION_SEED = 11
+MIN_CONTRAST_DB = 25.0
 
 
 def scan_stats(intensities: np.ndarray) -> dict:
@@ -40,6 +46,7 @@ def scan_stats(intensities: np.ndarray) -> dict:
     return {"p50": float(np.percentile(x, 50)), "p90": float(np.percentile(x, 90)),
             "p99": float(np.percentile(x, 99)),
             "range_deciles": [float(c.mean()) for c in np.array_split(prof, 10)],
+            "zero_fraction": float(np.mean(x == 0)),
             # Texture: how much the mean intensity varies between azimuths (structure vs noise).
             "azimuth_cv": float(np.std(x.reshape(-1, x.shape[-2], x.shape[-1]).mean(axis=2)) / max(float(x.mean()), 1e-6))}
 
@@ -73,8 +80,22 @@ def simulated_stats(gen, geoms, model) -> dict:
 def loss(sim: dict, real: dict) -> float:
     pct = sum(np.log(max(sim[k], 1e-4) / real[k]) ** 2 for k in ("p50", "p90", "p99"))
     prof = np.log(np.maximum(sim["range_deciles"], 1e-4) / np.asarray(real["range_deciles"]))
-    tex = np.log(max(sim["azimuth_cv"], 1e-4) / real["azimuth_cv"]) ** 2
-    return float(pct + 0.5 * (prof ** 2).sum() + tex)
+    zeros = 30.0 * (sim["zero_fraction"] - real["zero_fraction"]) ** 2
+    return float(pct + 0.5 * (prof ** 2).sum() + zeros)
+
+
+def surface_contrast_db(gen, geoms, model) -> float:
+    """Median dB by which object returns (the strongest 2% of samples holding signal) stand
+    above the local noise, before speckle: a fit that hides the scene in noise shows here."""
+    ren = RadarRenderer(gen.radar_params, model, bank_seed=CALIBRATION_SEED)
+    vals = []
+    for g in geoms:
+        sig = g.power * (10 ** (model.gain_db / 10) * ren._loss[: g.power.shape[1]])[None, :]
+        snr = sig / ren._noise[None, : g.power.shape[1]]
+        s = snr[g.power > 0]
+        if len(s):
+            vals.append(np.percentile(s, 98))
+    return float(10 * np.log10(np.median(vals))) if vals else float("nan")
 
 
 def main() -> int:
@@ -90,30 +111,39 @@ def main() -> int:
     x0 = np.array([getattr(base, k) for k in FITTED], dtype=np.float64)
 
     def model_of(x):
-        vals = dict(zip(FITTED, x.tolist(), strict=True))
-        vals["span_db"] = float(np.clip(vals["span_db"], 10.0, 120.0))
+        vals = {k: float(np.clip(v, *BOUNDS[k])) for k, v in zip(FITTED, x.tolist(), strict=True)}
         return dataclasses.replace(base, **vals)
 
     def objective(x):
-        return loss(simulated_stats(gen, geoms, model_of(x)), real)
+        m = model_of(x)
+        # The look: surface returns must stand at least MIN_CONTRAST_DB above the noise (else a fit
+        # can match the histogram with noise alone and hide the scene).
+        short = max(0.0, MIN_CONTRAST_DB - surface_contrast_db(gen, geoms, m))
+        return loss(simulated_stats(gen, geoms, m), real) + (short / 5.0) ** 2
 
     res = minimize(objective, x0, method="Nelder-Mead",
                    options={"maxiter": args.iters, "xatol": 0.05, "fatol": 1e-4,
-                            "initial_simplex": np.vstack([x0, x0 + np.diag([6.0, 3.0, 3.0, 8.0])])})
+                            "initial_simplex": np.vstack([x0, x0 + np.diag([6.0, 3.0, 3.0, 8.0, 0.2])])})
     fitted = model_of(res.x)
     sim = simulated_stats(gen, geoms, fitted)
     print("real      ", {k: np.round(v, 4).tolist() for k, v in real.items()})
     print("simulated ", {k: np.round(v, 4).tolist() for k, v in sim.items()})
     print("loss", round(res.fun, 5), "params", {k: round(getattr(fitted, k), 3) for k in FITTED})
+    at_bound = [k for k in FITTED if min(abs(getattr(fitted, k) - b) for b in BOUNDS[k]) < 1e-3]
+    if at_bound:
+        print("warning: fit ran to a bound for", ", ".join(at_bound))
+    contrast = surface_contrast_db(gen, geoms, fitted)
+    print(f"surface returns (98th pct of signal samples) stand {contrast:.1f} dB above the noise")
     if not args.dry_run:
         data = dataclasses.asdict(fitted)
         for k in FITTED:
             data[k] = round(float(data[k]), 3)
         header = ("# Radar model parameters read by radar_lidar_loc.sim.radar_model (see docs/simulator.md).\n"
-                  "# gain_db, noise_db, noise_near_db, span_db are fitted by\n"
+                  f"# {', '.join(FITTED)} are fitted by\n"
                   "# scripts/calibrate_radar.py against the real Oxford sample; the rest are set by hand.\n"
                   f"# Fit: real {({k: round(v, 4) for k, v in real.items() if not isinstance(v, list)})}, simulated "
-                  f"{({k: round(v, 4) for k, v in sim.items() if not isinstance(v, list)})}\n")
+                  f"{({k: round(v, 4) for k, v in sim.items() if not isinstance(v, list)})}\n"
+                  f"# Surface returns stand {contrast:.1f} dB above the noise.\n")
         MODEL_FILE.write_text(header + yaml.safe_dump(data, sort_keys=False))
         print("wrote", MODEL_FILE)
     return 0

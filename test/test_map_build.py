@@ -232,3 +232,42 @@ def test_keyframes_follow_the_trajectory_when_lidar_is_sparse(tmp_path):
     # A keyframe between two sweeps still sees the left wall in its submap.
     k = 51
     assert kd.occupancy[k][int((WALL_Y[0] - kd.poses[k, 1]) / 2), 88:93].any()
+
+
+def test_radar_frames_argument_fills_keyframes_with_nearest_scan(tmp_path):
+    """build_map_from_frames(radar_frames=...) (scans with stamp_ns) gives each keyframe the nearest scan."""
+    world = street_points()
+    gt = list(drive(60))
+    sweeps = [LidarSweep(s, lidar_sweep(world, p), p) for s, p in gt]
+
+    class Frame:
+        def __init__(self, stamp_ns, scan):
+            self.stamp_ns, self.scan = stamp_ns, scan
+
+    radar = [Frame(s, radar_scan(p, s)) for s, p in gt[::4]]
+    build_map_from_frames(iter(sweeps), tmp_path / "map", EXT, LIDAR_H, LIDAR_H, progress=False,
+                          radar_frames=iter(radar))
+    kd = MapStore(tmp_path / "map").keyframe_data()
+    stamps = np.array([s for s, _ in gt])
+    for k in (0, len(kd.ids) // 2, len(kd.ids) - 1):
+        # Keyframes sit at sweep poses here; find that sweep, then the radar scan nearest to it.
+        i = int(np.argmin(np.hypot(*(np.array([p.as_array()[:2] for _, p in gt]) - kd.poses[k, :2]).T)))
+        j = int(np.argmin(np.abs(np.array([f.stamp_ns for f in radar]) - stamps[i])))
+        assert np.array_equal(kd.radar[k], radar[j].scan.to_ring_sector(40, 120, 80.0))
+
+
+def test_rll_build_map_bad_input_is_one_line_and_nonzero(session, tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "map"
+    out.mkdir()
+    (out / "map.yaml").write_text("existing")
+    for args, needle in [([str(tmp_path / "nope"), "--out", str(tmp_path / "m2")], "does not exist"),
+                         ([str(session), "--out", str(out)], "--force")]:
+        p = subprocess.run([sys.executable, "-m", "radar_lidar_loc.cli", "build-map", *args],
+                           capture_output=True, text=True, timeout=120)
+        assert p.returncode == 2
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("rll: error:") and needle in lines[0]
+    assert not (tmp_path / "m2").exists() and (out / "map.yaml").read_text() == "existing"

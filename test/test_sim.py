@@ -38,9 +38,15 @@ def test_sample_api_shapes_and_frames(gen):
     assert abs(np.median(pts[:, 2][np.hypot(pts[:, 0], pts[:, 1]) < 8]) + gen.lidar_params.mount_height_m) < 0.3
     win = gen.map_window(pose, 128, 0.5)
     assert win.shape == (128, 128) and 0.0 < win.mean() < 0.5
-    # The map window rotates with the pose: a 90 deg turn rotates the image.
+    # The map window rotates with the pose: turning the vehicle left by 90 deg turns the image
+    # clockwise (what was to the left is now ahead, at the top); rot90(turned, 1) undoes it.
     turned = gen.map_window(Pose2(pose.x, pose.y, pose.yaw + np.pi / 2), 128, 0.5)
-    assert np.mean(np.rot90(turned, -1)[1:, 1:] == win[1:, 1:]) > 0.97
+
+    def iou(a, b):
+        return np.logical_and(a > 0, b > 0).sum() / max(np.logical_or(a > 0, b > 0).sum(), 1)
+
+    assert iou(np.rot90(turned, 1), win) > 0.97
+    assert iou(np.rot90(turned, -1), win) < 0.5  # the other way round does not match
 
 
 def test_radar_differs_from_lidar_and_sees_structure(gen):

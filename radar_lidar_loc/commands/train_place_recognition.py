@@ -103,7 +103,7 @@ def _render_world(job) -> str:
 
     preset, seed, routes, cfg, path = job
     try:
-        os.nice(10)
+        os.nice(max(0, 10 - os.nice(0)))  # at least niceness 10, not 10 more than an already niced parent
     except OSError:
         pass
     generate_places(preset, seed, routes, cfg.samples, 0).save(Path(path))

@@ -13,6 +13,7 @@ Session points carry no per-point time (contract 1), so sweeps are not motion-co
 
 from __future__ import annotations
 
+import heapq
 import math
 import os
 import shutil
@@ -27,7 +28,7 @@ import yaml
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.lidar import HeightBand
-from radar_lidar_loc.mapping.keyframes import KeyframeWriter, NearestRadar
+from radar_lidar_loc.mapping.keyframes import KeyframeWriter, RadarBuffer, RadarImage
 from radar_lidar_loc.mapping.metadata import map_metadata, write_map_yaml
 from radar_lidar_loc.mapping.raster import TileAccumulator
 from radar_lidar_loc.mapping.submaps import SubmapConfig, keyframe_submaps
@@ -107,7 +108,7 @@ def build_map(session_path: str | Path, out_dir: str | Path, config: MapBuildCon
     """Build the map store `out_dir` from the session bag `session_path` (lidar + ground truth;
     radar, when present, fills the keyframes' R2R images). Raises `BadInputError` for a bad
     session or an existing output without `force`."""
-    from radar_lidar_loc.datasets.session import TOPIC_GT, TOPIC_LIDAR, TOPIC_RADAR, Session
+    from radar_lidar_loc.datasets.session import TOPIC_GT, TOPIC_LIDAR, Session
 
     config = config or MapBuildConfig()
     out_dir = Path(out_dir)
@@ -122,12 +123,53 @@ def build_map(session_path: str | Path, out_dir: str | Path, config: MapBuildCon
         if radar_h is None:  # session.yaml: lidar.radar_mount_z_m, or provenance.radar_mount_z_m
             radar_h = _num(info.lidar, "radar_mount_z_m", None)
             radar_h = radar_h if radar_h is not None else _num(info.provenance, "radar_mount_z_m", lidar_h)
-        radar = session.radar_frames() if session.has(TOPIC_RADAR) else None
-        frames = (LidarSweep(f.stamp_ns, f.points, f.gt) for f in session.lidar_frames())
+        trajectory = session.ground_truth()
         source = {"path": str(Path(session_path).resolve()), "provenance": info.provenance}
-        return build_map_from_frames(frames, out_dir, info.base_to_lidar, lidar_h, radar_h, config,
-                                     radar_frames=radar, source=source, force=force, progress=progress,
-                                     total=session.topics.get(TOPIC_LIDAR), trajectory=session.ground_truth())
+        return build_map_from_frames(_session_stream(session, trajectory, config), out_dir, info.base_to_lidar,
+                                     lidar_h, radar_h, config, source=source, force=force, progress=progress,
+                                     total=session.topics.get(TOPIC_LIDAR), trajectory=trajectory)
+
+
+def _session_stream(session, trajectory: tuple[np.ndarray, np.ndarray],
+                    config: MapBuildConfig) -> Iterator[LidarSweep | RadarImage]:
+    """One pass over the bag's lidar and radar (MCAP chunks hold both: one reader decompresses
+    each chunk once). Radar scans are decoded only near a keyframe's stamp (within 0.6 of a
+    sweep period), and only their ring x sector image is kept."""
+    from radar_lidar_loc.datasets.session import TOPIC_LIDAR, TOPIC_RADAR, pointcloud2_to_array
+    from radar_lidar_loc.geometry import interpolate_poses
+    from radar_lidar_loc.mapping.submaps import keyframe_schedule
+    from radar_lidar_loc.radar import decode_image
+
+    gt_stamps, gt_poses = trajectory
+    rel = (gt_stamps - gt_stamps[0]).astype(np.float64)  # float64 cannot hold UNIX ns exactly
+    kf_stamps = np.array([s for s, _, _ in keyframe_schedule(gt_stamps, gt_poses, config.keyframe_spacing_m)],
+                         dtype=np.int64)
+    params = session.info.radar
+    near_ns = 0.6e9 / params.rotation_hz
+    sub = config.submap
+    topics = [TOPIC_LIDAR] + ([TOPIC_RADAR] if session.has(TOPIC_RADAR) else [])
+    for topic, _, msg in session.messages(topics):
+        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        if topic == TOPIC_LIDAR:
+            try:
+                points = pointcloud2_to_array(msg)
+            except BadInputError as exc:
+                raise BadInputError(f"session {session.path}: lidar message at {stamp} ns: {exc}") from exc
+            gt = None
+            if gt_stamps[0] <= stamp <= gt_stamps[-1]:  # no extrapolation
+                gt = Pose2.from_array(interpolate_poses(rel, gt_poses, np.array([float(stamp - gt_stamps[0])]))[0])
+            yield LidarSweep(stamp, points, gt)
+        elif len(kf_stamps):
+            k = int(np.searchsorted(kf_stamps, stamp))
+            d = min(abs(int(kf_stamps[j]) - stamp) for j in (k - 1, k) if 0 <= j < len(kf_stamps))
+            if d > near_ns:
+                continue
+            try:
+                scan = decode_image(msg.encoding, int(msg.height), int(msg.width), int(msg.step), msg.data.tobytes(),
+                                    "oxford", params, stamp // 1000)
+            except BadInputError as exc:
+                raise BadInputError(f"session {session.path}: radar message at {stamp} ns: {exc}") from exc
+            yield RadarImage(stamp, scan.to_ring_sector(sub.rings, sub.sectors, sub.max_range_m))
 
 
 def _num(d: dict, key: str, default: float | None) -> float | None:
@@ -148,19 +190,21 @@ def _check_output(out_dir: Path, force: bool) -> None:
         raise BadInputError(f"output's parent directory {out_dir.parent} does not exist")
 
 
-def build_map_from_frames(frames: Iterable[LidarSweep], out_dir: str | Path, base_to_lidar: Pose2,
+def build_map_from_frames(frames: Iterable[LidarSweep | RadarImage], out_dir: str | Path, base_to_lidar: Pose2,
                           lidar_height_m: float, radar_height_m: float, config: MapBuildConfig | None = None, *,
-                          radar_frames: Iterator | None = None, source: dict | None = None, force: bool = False,
+                          radar_frames: Iterable | None = None, source: dict | None = None, force: bool = False,
                           progress: bool = True, total: int | None = None,
                           trajectory: tuple[np.ndarray, np.ndarray] | None = None) -> BuildReport:
     """The map builder on any stream of sweeps (the session reader, a converter, a test).
 
     Args:
         frames: sweeps in time order; points in the `lidar` frame (m), gt = base_link in map.
+            `RadarImage`s (radar ring x sector images) may be interleaved, in time order; the
+            keyframes take the one nearest in time (zeros without any).
+        radar_frames: alternatively, time-ordered objects with `stamp_ns` and `scan` (a PolarScan),
+            merged into `frames` by time and turned into ring x sector images as they come.
         base_to_lidar: pose of the lidar in base_link; lidar_height_m / radar_height_m: heights
             above the ground (m) of the lidar origin and the radar.
-        radar_frames: optional time-ordered frames with `stamp_ns` and `scan` (PolarScan) for the
-            keyframes' radar images (zeros without).
         trajectory: optional (stamps_ns, poses (N, 3)) ground truth of the drive; keyframes are
             spaced along it (a sparse lidar, e.g. 2 Hz, would otherwise space them by its sweeps).
     """
@@ -170,17 +214,22 @@ def build_map_from_frames(frames: Iterable[LidarSweep], out_dir: str | Path, bas
     out_dir = Path(out_dir)
     _check_output(out_dir, force)
     t0 = time.perf_counter()
+    if radar_frames is not None:
+        sub = config.submap
+        images = (RadarImage(int(f.stamp_ns), f.scan.to_ring_sector(sub.rings, sub.sectors, sub.max_range_m))
+                  for f in radar_frames)
+        frames = heapq.merge(frames, images, key=lambda f: int(f.stamp_ns))
     tmp = out_dir.parent / f".{out_dir.name}.building-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir()
-    report = BuildReport(radar_keyframes=radar_frames is not None)
+    report = BuildReport()
     try:
         grid = TileGrid(config.resolution_m, config.tile_size_m)
         tiles = TileAccumulator(grid, config.saturation_hits, tmp / "tiles", config.flush_after_scans)
         sub = config.submap
         kf_writer = KeyframeWriter(tmp / "keyframes", sub.rings, sub.sectors)
-        radar = NearestRadar(radar_frames, sub.rings, sub.sectors, sub.max_range_m)
+        radar = RadarBuffer()
         band_lo = radar_height_m + config.band.z_min_m
         band_hi = radar_height_m + config.band.z_max_m
         bar = tqdm(total=total, unit="scan", desc="build-map", disable=not progress, mininterval=0.5)
@@ -189,6 +238,9 @@ def build_map_from_frames(frames: Iterable[LidarSweep], out_dir: str | Path, bas
         def scans() -> Iterator[tuple[int, Pose2, np.ndarray, np.ndarray]]:
             nonlocal last
             for f in frames:
+                if isinstance(f, RadarImage):
+                    radar.add(f)
+                    continue
                 bar.update(1)
                 if f.gt is None:
                     report.frames_without_pose += 1

@@ -34,10 +34,11 @@ def write_map_png(store: MapStore, out_png: str | Path, resolution_m: float = 0.
     ax.imshow(img, origin="lower", extent=extent, cmap=cmap, vmin=0, vmax=1, interpolation="nearest")
     try:
         _, poses, _ = store.keyframes()
-        ax.plot(poses[:, 0], poses[:, 1], "r-", lw=0.8, alpha=0.7, label="mapping drive")
-        ax.legend(loc="upper right", fontsize=8)
     except Exception:  # noqa: BLE001 - a map without keyframes is still worth drawing
-        pass
+        poses = None
+    if poses is not None:
+        ax.plot(poses[:, 0], poses[:, 1], "r-", lw=0.8, alpha=0.6, label="mapping drive")
+        ax.legend(loc="upper right", fontsize=8)
     ax.set_title(f"{title} ({len(store.tile_ids)} tiles of {store.grid.tile_size_m:g} m)")
     ax.set_xlabel("x (m, map)")
     ax.set_ylabel("y (m, map)")
@@ -48,11 +49,18 @@ def write_map_png(store: MapStore, out_png: str | Path, resolution_m: float = 0.
         j0 = max(0, int(extent[0] / rres))
         j1 = min(raster.shape[1], int(np.ceil(extent[1] / rres)))
         crop = raster[i0:i1, j0:j1].astype(np.float32)
+        f = max(1, int(round(full.resolution_m / rres)))  # max-pool like the map, so thin walls show
+        if f > 1:
+            h, w = crop.shape[0] // f, crop.shape[1] // f
+            crop = crop[: h * f, : w * f].reshape(h, f, w, f).max(axis=(1, 3))
+            i1, j1 = i0 + h * f, j0 + w * f
         ax2 = axes[0, 1]
         ax2.imshow(crop, origin="lower", extent=(j0 * rres, j1 * rres, i0 * rres, i1 * rres), cmap="gray_r",
                    vmin=0, vmax=1, interpolation="nearest")
         ax2.set_xlim(extent[0], extent[1])
         ax2.set_ylim(extent[2], extent[3])
+        if poses is not None:
+            ax2.plot(poses[:, 0], poses[:, 1], "r-", lw=0.8, alpha=0.6)
         ax2.set_title(reference_title)
         ax2.set_xlabel("x (m, map)")
     fig.tight_layout()

@@ -9,7 +9,8 @@ packed into the NPZ at the end (through memory maps), so memory does not grow wi
 from __future__ import annotations
 
 import csv
-from collections.abc import Iterator
+from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -60,38 +61,38 @@ class KeyframeWriter:
         return k
 
 
-class NearestRadar:
-    """The radar ring x sector image nearest in time to increasing query stamps.
+@dataclass
+class RadarImage:
+    """A radar scan's ring x sector image (rings, sectors) float32 at its stamp, for the keyframes."""
 
-    `frames` yields objects with `stamp_ns` and `scan` (a `PolarScan`) in time order; it is read
-    lazily and only the two scans bracketing the query are held. Ring x sector images are computed
-    once per scan used.
+    stamp_ns: int
+    ring_sector: np.ndarray
+
+
+class RadarBuffer:
+    """Radar ring x sector images in time order; `at(stamp)` gives the one nearest in time.
+
+    Queries come in increasing time; images older than the last answer are dropped, so the buffer
+    holds only the images between the keyframes still pending and the present.
     """
 
-    def __init__(self, frames: Iterator | None, rings: int, sectors: int, max_range_m: float) -> None:
-        self._it = iter(frames) if frames is not None else None
-        self._args = (rings, sectors, max_range_m)
-        self._prev = None
-        self._next = None
-        self._cache: dict[int, np.ndarray] = {}
+    def __init__(self) -> None:
+        self._items: deque[RadarImage] = deque()
         self.used = 0
-        if self._it is not None:
-            self._next = next(self._it, None)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def add(self, image: RadarImage) -> None:
+        self._items.append(image)
 
     def at(self, stamp_ns: int) -> np.ndarray | None:
-        """Ring x sector (rings, sectors) float32 of the radar scan nearest to `stamp_ns`, or None."""
-        if self._it is None:
+        """The image nearest in time to `stamp_ns` (ns), or None if there is none yet."""
+        items = self._items
+        if not items:
             return None
-        while self._next is not None and self._next.stamp_ns <= stamp_ns:
-            self._prev, self._next = self._next, next(self._it, None)
-        cands = [f for f in (self._prev, self._next) if f is not None]
-        if not cands:
-            return None
-        best = min(cands, key=lambda f: abs(int(f.stamp_ns) - int(stamp_ns)))
-        key = int(best.stamp_ns)
-        if key not in self._cache:
-            self._cache = {k: v for k, v in self._cache.items() if k >= int(self._prev.stamp_ns if self._prev
-                                                                                else key)}
-            self._cache[key] = best.scan.to_ring_sector(*self._args)
-            self.used += 1
-        return self._cache[key]
+        best = min(range(len(items)), key=lambda k: abs(int(items[k].stamp_ns) - int(stamp_ns)))
+        for _ in range(best):
+            items.popleft()
+        self.used += 1
+        return items[0].ring_sector

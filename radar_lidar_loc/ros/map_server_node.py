@@ -155,6 +155,8 @@ class MapServerNode(Node):
         self.diag.set("last_window_ms", dt * 1e3)
         self.diag.set("last_update", f"({x:.1f}, {y:.1f}) from {source} at "
                                      f"{stamp.sec}.{stamp.nanosec:09d}")
+        if not self.store.bad_tiles:
+            self.diag.status(DiagnosticsReporter.OK, f"serving /map/local around ({x:.0f}, {y:.0f})")
         self._report_bad_tiles(grid.bad_tiles, "/map/local")
         self._update_diag()
 

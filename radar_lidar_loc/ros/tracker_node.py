@@ -1,36 +1,63 @@
-"""`tracker` node: radar scans in, validated and decoded into `PolarScan`s.
+"""`tracker` node (contract 4): radar scans in, `/radar_pose` out, through the core `Localizer`.
 
-Subscribes `/radar/polar` as `sensor_msgs/Image` and `/radar/polar/compressed` as
-`sensor_msgs/CompressedImage` (PNG), layout from the `radar.layout` parameter. Every message is
-decoded by the same code as the offline tools (`radar.decode_image` / `decode_png`); a bad one is
-rejected with one throttled log line naming the field and value, counted in `/diagnostics`, and the
-node keeps running.
+Subscribes
+- `/radar/polar` (`sensor_msgs/Image`) and `/radar/polar/compressed` (`CompressedImage`, PNG),
+  layout from `radar.layout`, sensor-data QoS. Every message is decoded by the offline code
+  (`radar.decode_image` / `decode_png`); a bad one is rejected with one throttled log line naming
+  the field and value, counted in `/diagnostics`, and the node keeps running.
+- `/odom` (`nav_msgs/Odometry`, optional): wheel odometry, interpolated at each scan's stamp.
+- `/initialpose` (`PoseWithCovarianceStamped`): frame must be `map`, values finite, covariance
+  positive definite (an all-zero covariance means "use localizer.initial_std_*"); else rejected.
+- `/global_localization/pose` (`PoseWithCovarianceStamped`, transient_local): the global
+  localizer's answer; used to start and, while lost, to relocalize.
+- `/map/local` (`nav_msgs/OccupancyGrid`, transient_local): the map around the vehicle (or
+  `map_dir` to read a map store directly).
+Publishes `/radar_pose` (`PoseWithCovarianceStamped`, frame `map`, reliable), `/radar_odom`
+(`nav_msgs/Odometry`, map -> base_link, twist in base_link), `/diagnostics` (status, match
+confidence and distance, innovation, covariance ellipse, lost scans, relocalizations, per-scan
+latency), TF `map -> odom` when `tf2_ros` is importable and `publish_tf` is true.
+Service `~/relocalize` (`std_srvs/Trigger`): drops the current track and asks the global
+localizer (`global_localizer_service`) for a new pose.
 
 Time: a header stamp that goes backwards by less than `time_jump_threshold_s` is an out-of-order
-message and is rejected; a larger backward jump (a looping bag, a restarted player) is a time
-jump: state is reset and the scan accepted.
+message and is rejected; a larger backward jump (a looping bag, a restarted player) resets the
+localizer cleanly (it waits for a new initial pose). Honours `use_sim_time` (rclpy's parameter).
 """
 
 from __future__ import annotations
 
+import math
 import re
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
+import numpy as np
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import OccupancyGrid, Odometry
 from sensor_msgs.msg import CompressedImage, Image
+from std_srvs.srv import Trigger
 
-from radar_lidar_loc.errors import BadInputError
+from radar_lidar_loc.errors import BadInputError, RllError
+from radar_lidar_loc.geometry import Pose2, interpolate_poses, quaternion_to_yaw
 from radar_lidar_loc.radar import PolarScan, RadarInputConfig
 from radar_lidar_loc.ros.common import (
     DiagnosticsReporter,
     ThrottledLog,
     declare_config,
+    latched_qos,
+    ns_to_stamp,
+    pose_from_msg,
+    pose_to_msg,
+    reliable_qos,
     run_node,
     scan_from_compressed_msg,
     scan_from_image_msg,
     sensor_qos,
     stamp_to_ns,
 )
+from radar_lidar_loc.tracking.localizer import STATUS_LOST, Localizer, LocalizerConfig
+from radar_lidar_loc.tracking.occupancy_window import OccupancyGridMap
 
 
 @dataclass
@@ -38,11 +65,53 @@ class TrackerNodeConfig:
     """Parameters of the tracker node (see config/tracker.yaml)."""
 
     radar: RadarInputConfig = field(default_factory=RadarInputConfig)
+    localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
     time_jump_threshold_s: float = 1.0
+    map_dir: str = ""
+    base_to_radar_x: float = 0.0
+    base_to_radar_y: float = 0.0
+    base_to_radar_yaw: float = 0.0
+    publish_tf: bool = False
+    global_pose_max_age_s: float = 2.0
+    global_localizer_service: str = "/global_localizer/relocalize"
 
     def __post_init__(self) -> None:
         if self.time_jump_threshold_s <= 0:
             raise BadInputError(f"parameter 'time_jump_threshold_s' must be > 0, got {self.time_jump_threshold_s}")
+        if self.global_pose_max_age_s <= 0:
+            raise BadInputError(f"parameter 'global_pose_max_age_s' must be > 0, got {self.global_pose_max_age_s}")
+        if not all(math.isfinite(v) for v in (self.base_to_radar_x, self.base_to_radar_y, self.base_to_radar_yaw)):
+            raise BadInputError("parameters 'base_to_radar_*' must be finite")
+
+
+class TopicGlobalLocalizer:
+    """The `Localizer`'s global localizer, fed by `/global_localization/pose` messages.
+
+    `localize` hands out the newest pose not used before, if it is no older than `max_age_s`
+    relative to the scan (the global localizer node answers a scan we also see).
+    """
+
+    def __init__(self, max_age_s: float) -> None:
+        self.max_age_ns = int(max_age_s * 1e9)
+        self.latest: tuple[int, Pose2, np.ndarray] | None = None
+        self.used_stamp: int | None = None
+        self.scan_stamp_ns = 0
+
+    def offer(self, stamp_ns: int, pose: Pose2, cov: np.ndarray) -> None:
+        self.latest = (stamp_ns, pose, cov)
+
+    def localize(self, scan: PolarScan, base_to_radar: Pose2 = Pose2()):
+        from radar_lidar_loc.place_recognition.localizer import GlobalPose
+
+        if self.latest is None:
+            return GlobalPose(Pose2(), np.eye(3), math.inf, False, "no /global_localization/pose received yet")
+        stamp, pose, cov = self.latest
+        if stamp == self.used_stamp:
+            return GlobalPose(pose, cov, math.inf, False, "the latest global pose was used already")
+        if abs(self.scan_stamp_ns - stamp) > self.max_age_ns:
+            return GlobalPose(pose, cov, math.inf, False, "the latest global pose is too old")
+        self.used_stamp = stamp
+        return GlobalPose(pose, cov, 0.0, True, "from /global_localization/pose")
 
 
 class TrackerNode:
@@ -56,15 +125,46 @@ class TrackerNode:
         self.params = self.cfg.radar.params()
         self.log = ThrottledLog(self.node, 5.0)
         self.diag = DiagnosticsReporter(self.node, "radar input")
-        for key in ("scans_received", "scans_rejected", "time_jumps"):
+        for key in ("scans_received", "scans_rejected", "time_jumps", "initialposes_rejected", "odom_rejected",
+                    "maps_received", "maps_rejected", "scans_tracked"):
             self.diag.count(key, 0)
         self.diag.status(DiagnosticsReporter.WARN, "waiting for radar scans")
         self._last_stamp_ns: int | None = None
+        self.base_to_radar = Pose2(self.cfg.base_to_radar_x, self.cfg.base_to_radar_y, self.cfg.base_to_radar_yaw)
+        self.global_source = TopicGlobalLocalizer(self.cfg.global_pose_max_age_s)
+        map_source = None
+        if self.cfg.map_dir:
+            from radar_lidar_loc.mapping.store import MapStore
+
+            map_source = MapStore(self.cfg.map_dir)
+        self.localizer = Localizer(map_source, self.cfg.localizer, self.global_source, base_to_radar=self.base_to_radar)
+        self._odom: deque[tuple[int, Pose2]] = deque(maxlen=400)
+        self._last_odom_pose: Pose2 | None = None
+        self._tf = self._make_tf_broadcaster() if self.cfg.publish_tf else None
+        self.pose_pub = self.node.create_publisher(PoseWithCovarianceStamped, "/radar_pose", reliable_qos(10))
+        self.odom_pub = self.node.create_publisher(Odometry, "/radar_odom", reliable_qos(10))
         self.node.create_subscription(Image, "/radar/polar", self._on_image, sensor_qos())
         self.node.create_subscription(CompressedImage, "/radar/polar/compressed", self._on_compressed, sensor_qos())
+        self.node.create_subscription(Odometry, "/odom", self._on_odom, sensor_qos())
+        self.node.create_subscription(PoseWithCovarianceStamped, "/initialpose", self._on_initialpose, reliable_qos(5))
+        self.node.create_subscription(PoseWithCovarianceStamped, "/global_localization/pose", self._on_global,
+                                      latched_qos())
+        self.node.create_subscription(OccupancyGrid, "/map/local", self._on_map, latched_qos())
+        self.node.create_service(Trigger, "~/relocalize", self._on_relocalize)
+        self._gl_client = self.node.create_client(Trigger, self.cfg.global_localizer_service)
         self.node.get_logger().info(
-            f"tracker: listening on /radar/polar (layout {self.cfg.radar.layout}); waiting for radar scans"
-        )
+            f"tracker: method {self.cfg.localizer.method}, listening on /radar/polar (layout {self.cfg.radar.layout}); "
+            + ("map from " + self.cfg.map_dir if self.cfg.map_dir else "waiting for a map on /map/local")
+            + "; waiting for an initial pose (/initialpose or /global_localization/pose)")
+
+    # ------------------------------------------------------------------ inputs
+    def _make_tf_broadcaster(self):
+        try:
+            import tf2_ros
+        except ImportError:
+            self.node.get_logger().warning("publish_tf is set but tf2_ros is not importable: no map -> odom TF")
+            return None
+        return tf2_ros.TransformBroadcaster(self.node)
 
     def _on_image(self, msg: Image) -> None:
         self._handle(msg, scan_from_image_msg)
@@ -88,12 +188,167 @@ class TrackerNode:
         self.diag.count("scans_received")
         self.diag.set("decode_ms", (time.perf_counter() - t0) * 1e3)
         self.diag.set("last_scan_shape", f"{scan.shape[0]}x{scan.shape[1]}")
-        self.diag.status(DiagnosticsReporter.OK, "receiving radar scans")
-        self.on_scan(stamp_ns, scan)
+        self.on_scan(stamp_ns, scan, msg.header.stamp)
 
-    def on_scan(self, stamp_ns: int, scan: PolarScan) -> None:
-        """Hook for the localization pipeline; the input stage only validates and counts."""
+    def _on_odom(self, msg: Odometry) -> None:
+        p, o = msg.pose.pose.position, msg.pose.pose.orientation
+        vals = (p.x, p.y, o.x, o.y, o.z, o.w)
+        if not all(math.isfinite(v) for v in vals):
+            self.diag.count("odom_rejected")
+            self.log.warn("odom", "rejected /odom message with NaN or infinite pose")
+            return
+        stamp = stamp_to_ns(msg.header.stamp)
+        if self._odom and stamp < self._odom[-1][0]:
+            self._odom.clear()  # time jump: old odometry is of no use
+        self._odom.append((stamp, Pose2(p.x, p.y, quaternion_to_yaw(o.x, o.y, o.z, o.w))))
 
+    def _odom_at(self, stamp_ns: int) -> Pose2 | None:
+        """Odometry pose at a scan stamp: interpolated, or extrapolated at constant velocity from
+        the last two messages when the scan is newer (messages of two topics arrive in any order);
+        None when odometry is missing or more than 0.5 s away from the stamp."""
+        if len(self._odom) < 2:
+            return None
+        (s0, p0), (s1, p1) = self._odom[-2], self._odom[-1]
+        if stamp_ns > s1:
+            if stamp_ns - s1 > 5e8 or s1 <= s0:
+                return None
+            step = p0.inverse() @ p1
+            f = (stamp_ns - s1) / (s1 - s0)
+            return p1 @ Pose2(step.x * f, step.y * f, step.yaw * f)
+        stamps = np.array([s for s, _ in self._odom], dtype=np.float64)
+        if stamp_ns < stamps[0] - 5e8:
+            return None
+        poses = np.array([p.as_array() for _, p in self._odom])
+        return Pose2.from_array(interpolate_poses(stamps, poses, np.array([float(stamp_ns)]))[0])
+
+    def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
+        try:
+            pose, cov = pose_from_msg(msg, "map")
+            if not np.any(cov):
+                cov = None
+            self.localizer.set_initial_pose(pose, cov)
+        except BadInputError as exc:
+            self.diag.count("initialposes_rejected")
+            self.diag.set("last_rejection", f"/initialpose: {exc}")
+            self.node.get_logger().warning(f"rejected /initialpose: {exc}")
+            return
+        self.node.get_logger().info(f"initial pose set from /initialpose: x {pose.x:.2f} y {pose.y:.2f} "
+                                    f"yaw {math.degrees(pose.yaw):.1f} deg")
+
+    def _on_global(self, msg: PoseWithCovarianceStamped) -> None:
+        try:
+            pose, cov = pose_from_msg(msg, "map")
+        except BadInputError as exc:
+            self.log.warn("global", f"rejected /global_localization/pose: {exc}")
+            return
+        self.global_source.offer(stamp_to_ns(msg.header.stamp), pose, cov)
+
+    def _on_map(self, msg: OccupancyGrid) -> None:
+        if self.cfg.map_dir:
+            return  # a map store was given: it wins
+        try:
+            grid = OccupancyGridMap.from_msg_fields(msg.header.frame_id, int(msg.info.width), int(msg.info.height),
+                                                    float(msg.info.resolution), msg.info.origin.position.x,
+                                                    msg.info.origin.position.y, msg.info.origin.orientation,
+                                                    np.asarray(msg.data, dtype=np.int8))
+        except BadInputError as exc:
+            self.diag.count("maps_rejected")
+            self.log.warn("map", f"rejected /map/local: {exc}")
+            return
+        self.diag.count("maps_received")
+        self.localizer.set_map_source(grid)
+
+    def _on_relocalize(self, request, response):
+        self.localizer.reset()
+        if self._gl_client.service_is_ready():
+            self._gl_client.call_async(Trigger.Request())
+            response.success = True
+            response.message = "track dropped; asked the global localizer for a new pose"
+        else:
+            response.success = False
+            response.message = (f"track dropped, but {self.cfg.global_localizer_service} is not available: "
+                                "publish /initialpose or start the global_localizer node")
+        self.node.get_logger().info(response.message)
+        return response
+
+    # ------------------------------------------------------------------ per scan
+    def on_scan(self, stamp_ns: int, scan: PolarScan, stamp_msg) -> None:
+        if self.localizer.map_store is None:
+            self.diag.status(DiagnosticsReporter.WARN, "waiting for a map on /map/local")
+            self.log.info("wait-map", "tracker: scan received, still waiting for a map on /map/local")
+            return
+        self.global_source.scan_stamp_ns = stamp_ns
+        odom = self._odom_at(stamp_ns)
+        try:
+            res = self.localizer.process(stamp_ns, scan, odom)
+        except RllError as exc:
+            self.diag.count("scans_failed")
+            self.log.warn(re.sub(r"[-0-9.]+", "#", str(exc)), f"tracking failed on this scan: {exc}")
+            return
+        if res is None:
+            self.diag.status(DiagnosticsReporter.WARN, "waiting for an initial pose (/initialpose or global localization)")
+            self.log.info("wait-pose", "tracker: waiting for an initial pose (/initialpose or /global_localization/pose)")
+            return
+        self.diag.count("scans_tracked")
+        self.pose_pub.publish(pose_to_msg(res.pose, res.covariance, stamp_msg, "map"))
+        self.odom_pub.publish(self._odometry_msg(res, stamp_msg))
+        if self._tf is not None and odom is not None:
+            self._publish_tf(res.pose @ odom.inverse(), stamp_msg)
+        self._report(res)
+
+    def _odometry_msg(self, res, stamp_msg) -> Odometry:
+        from radar_lidar_loc.geometry import cov3_to_ros6x6
+
+        msg = Odometry()
+        msg.header.stamp = stamp_msg
+        msg.header.frame_id = "map"
+        msg.child_frame_id = "base_link"
+        pm = pose_to_msg(res.pose, res.covariance, stamp_msg, "map")
+        msg.pose = pm.pose
+        vx, vy, wz = res.velocity
+        msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.angular.z = vx, vy, wz
+        msg.twist.covariance = [float(v) for v in cov3_to_ros6x6(np.diag([0.25, 0.25, 0.01]))]
+        return msg
+
+    def _publish_tf(self, map_to_odom: Pose2, stamp_msg) -> None:
+        from geometry_msgs.msg import TransformStamped
+
+        from radar_lidar_loc.geometry import yaw_to_quaternion
+
+        t = TransformStamped()
+        t.header.stamp = stamp_msg
+        t.header.frame_id = "map"
+        t.child_frame_id = "odom"
+        t.transform.translation.x, t.transform.translation.y = map_to_odom.x, map_to_odom.y
+        q = yaw_to_quaternion(map_to_odom.yaw)
+        r = t.transform.rotation
+        r.x, r.y, r.z, r.w = q
+        self._tf.sendTransform(t)
+
+    def _report(self, res) -> None:
+        d = self.diag
+        d.set("latency_ms", round(res.runtime_ms, 2))
+        d.set("lost_scans", res.lost_scans)
+        d.set("relocalizations", res.relocalizations)
+        d.set("failed_matches_in_row", res.failures_in_row)
+        if res.match is not None:
+            d.set("match_confidence", round(res.match.confidence, 4))
+            d.set("match_distance", round(res.match.min_distance, 6))
+        if res.update is not None:
+            d.set("innovation_mahalanobis_sq", round(res.update.mahalanobis_sq, 3))
+            d.set("innovation_m", round(float(np.hypot(*res.update.innovation[:2])), 3))
+            d.set("update_accepted", res.update.accepted)
+        evals, evecs = np.linalg.eigh(res.covariance[:2, :2])
+        d.set("ellipse_major_m", round(float(math.sqrt(max(evals[1], 0.0))), 4))
+        d.set("ellipse_minor_m", round(float(math.sqrt(max(evals[0], 0.0))), 4))
+        d.set("ellipse_angle_deg", round(math.degrees(math.atan2(evecs[1, 1], evecs[0, 1])), 2))
+        d.set("yaw_std_deg", round(math.degrees(math.sqrt(res.covariance[2, 2])), 4))
+        if res.status == STATUS_LOST:
+            d.status(DiagnosticsReporter.WARN, "lost: waiting for global localization to relocalize")
+        else:
+            d.status(DiagnosticsReporter.OK, "tracking")
+
+    # ------------------------------------------------------------------ checks
     def _check_stamp(self, msg) -> int:
         stamp_ns = stamp_to_ns(msg.header.stamp)
         if stamp_ns <= 0:
@@ -117,6 +372,8 @@ class TrackerNode:
 
     def reset(self) -> None:
         self._last_stamp_ns = None
+        self._odom.clear()
+        self.localizer.reset()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,3 +382,6 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+__all__ = ["TrackerNode", "TrackerNodeConfig", "main", "ns_to_stamp"]

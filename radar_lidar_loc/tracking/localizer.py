@@ -53,6 +53,10 @@ class LocalizerConfig:
     lost_after_failures, lost_position_std_m: loss-of-track criteria (see module docstring).
     relocalize_every: while lost, scans between global-localization attempts.
     initial_std_m, initial_std_deg: covariance given to a pose from /initialpose without one.
+    map_supersample, map_threshold: map windows are fetched at resolution / map_supersample and
+      max-pooled, then cells above map_threshold become 1: the binary "any map cell under the
+      pixel" occupancy the net was trained on (the simulator's map windows), from a map store's
+      saturating hit counts.
     """
 
     method: str = "shared_embedding"
@@ -64,6 +68,8 @@ class LocalizerConfig:
     relocalize_every: int = 2
     initial_std_m: float = 1.0
     initial_std_deg: float = 2.0
+    map_supersample: int = 2
+    map_threshold: float = 0.2
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
 
@@ -74,6 +80,8 @@ class LocalizerConfig:
             raise BadInputError(f"parameter 'min_confidence' must be in [0, 1), got {self.min_confidence}")
         if self.lost_after_failures < 1 or self.relocalize_every < 1:
             raise BadInputError("parameters 'lost_after_failures' and 'relocalize_every' must be >= 1")
+        if self.map_supersample < 1 or not 0.0 <= self.map_threshold < 1.0:
+            raise BadInputError("parameters 'map_supersample' >= 1 and 'map_threshold' in [0, 1) are needed")
         if self.lost_position_std_m <= 0 or self.initial_std_m <= 0 or self.initial_std_deg <= 0:
             raise BadInputError("parameters 'lost_position_std_m', 'initial_std_m', 'initial_std_deg' must be > 0")
 
@@ -277,14 +285,21 @@ class Localizer:
         c, s = math.cos(e.yaw), math.sin(e.yaw)
         return (c * vrx + s * vry, -s * vrx + c * vry, wz)
 
+    def _fetch_window(self, pose: Pose2) -> np.ndarray:
+        """The anchor map window at `pose` (radar frame in map), binary as in training."""
+        cfg, k = self.cfg.matcher, self.cfg.map_supersample
+        w = np.asarray(self.map_store.window(pose.x, pose.y, pose.yaw, cfg.anchor_px * k, cfg.resolution_m / k),
+                       dtype=np.float32)
+        if k > 1:
+            w = w.reshape(cfg.anchor_px, k, cfg.anchor_px, k).max(axis=(1, 3))
+        return (w > self.cfg.map_threshold).astype(np.float32)
+
     def _match_and_update(self, scan: PolarScan) -> tuple[MatchResult | None, UpdateOutcome | None]:
         cfg = self.cfg.matcher
         base = self.ekf.pose
         predicted_radar = base @ self.base_to_radar
         if self.matcher.needs_map(predicted_radar):
-            window = self.map_store.window(predicted_radar.x, predicted_radar.y, predicted_radar.yaw,
-                                           cfg.anchor_px, cfg.resolution_m)
-            self.matcher.set_map(window, predicted_radar)
+            self.matcher.set_map(self._fetch_window(predicted_radar), predicted_radar)
         velocity = self._radar_velocity() if self.cfg.motion_compensation else None
         bev = radar_bev(scan, cfg.resolution_m, cfg.radar_px, velocity)
         match = self.matcher.match(bev, predicted_radar)
