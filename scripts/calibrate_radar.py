@@ -81,7 +81,8 @@ def loss(sim: dict, real: dict) -> float:
     pct = sum(np.log(max(sim[k], 1e-4) / real[k]) ** 2 for k in ("p50", "p90", "p99"))
     prof = np.log(np.maximum(sim["range_deciles"], 1e-4) / np.asarray(real["range_deciles"]))
     zeros = 30.0 * (sim["zero_fraction"] - real["zero_fraction"]) ** 2
-    return float(pct + 0.5 * (prof ** 2).sum() + zeros)
+    shape = 5.0 * (1.0 - np.corrcoef(sim["range_deciles"], real["range_deciles"])[0, 1])
+    return float(pct + 0.5 * (prof ** 2).sum() + zeros + shape)
 
 
 def surface_contrast_db(gen, geoms, model) -> float:

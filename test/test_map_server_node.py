@@ -111,7 +111,7 @@ def test_map_server_serves_map_and_local_windows_and_evicts(tmp_path, env, proce
         lg = _grid(loc)
         i, j = np.mgrid[0:30, 0:30]
         assert np.abs(lg - field_value(ox + (j + 0.5) * 0.5, oy + (i + 0.5) * 0.5) * 100).max() <= 4
-        assert c.spin_until(lambda: c.diags and int(c.diags[-1]["local_windows_published"]) == 1, 5)
+        assert c.spin_until(lambda: c.diags and int(c.diags[-1].get("local_windows_published", 0)) == 1, 5)
         first = c.diags[-1]
         first_tiles = set(first["resident_tile_ids"].split(","))
         assert {"x0_y0", "x-1_y-1"} <= first_tiles and int(first["tiles_resident"]) <= 6
@@ -132,7 +132,7 @@ def test_map_server_serves_map_and_local_windows_and_evicts(tmp_path, env, proce
             assert c.spin_until(lambda k=k: len(c.locals) == n + k + 1, 5)
         loc = c.locals[-1]
         assert (loc.info.origin.position.x, loc.info.origin.position.y) == (-47.5, 42.5)
-        assert c.spin_until(lambda: int(c.diags[-1]["local_windows_published"]) == 4, 5)
+        assert c.spin_until(lambda: int(c.diags[-1].get("local_windows_published", 0)) == 4, 5)
         last = c.diags[-1]
         last_tiles = set(last["resident_tile_ids"].split(","))
         assert "x-5_y4" in last_tiles and not (first_tiles & last_tiles)

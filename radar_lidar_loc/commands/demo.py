@@ -94,12 +94,15 @@ def _live_run(query: Path, map_dir: Path, run_dir: Path, rate: float) -> tuple[P
         group.start_module("tracker", "radar_lidar_loc.ros.tracker_node",
                            ["--ros-args", *sim_time, "-p", f"map_dir:={map_dir}", *extrinsic])
         group.start_module("recorder", "radar_lidar_loc.ros.pose_recorder", [str(prefix), "--ros-args", *sim_time])
-        for name in ("map_server", "global_localizer", "tracker", "recorder"):
-            group.wait_for_log(name, "ready", timeout_s=120)
+        # Each node's start-up line once it has loaded what it needs.
+        ready = {"map_server": "tiles, /map", "global_localizer": "ready in", "tracker": "listening on /radar/polar",
+                 "recorder": "recorder ready"}
+        for name, needle in ready.items():
+            group.wait_for_log(name, needle, timeout_s=180)
         print(f"[demo] nodes ready after {time.monotonic() - t0:.1f} s; replaying {query.name} at {rate}x with /clock")
         player = group.start_module("player", "radar_lidar_loc.ros.player_node",
                                     [str(query), "--clock", "--rate", str(rate), "--topics", "/radar/polar", "/odom",
-                                     "--delay", "2", "--quiet"])
+                                     "--wait-for-subscribers", "60", "--delay", "1", "--quiet"])
         duration_s = (info_duration_s(query) / rate) + 120
         deadline = time.monotonic() + duration_s
         while player.poll() is None:

@@ -33,7 +33,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from scipy.signal import lfilter
 
 from radar_lidar_loc.config import load_config
 from radar_lidar_loc.geometry import Pose2
@@ -69,7 +68,7 @@ class RadarModelParams:
     max_output: float = 0.5333  # the real sensor's output never exceeds 136/255
     range_smooth_samples: float = 0.7  # range point-spread (Gaussian sigma, coarse samples)
     skirt_db: float = -30.0  # phase-noise skirt: strong returns raise their whole azimuth row
-    skirt_length_m: float = 12.0  # e-folding length of the skirt along range
+    skirt_length_m: float = 8.0  # half-length of the (triangular) skirt along range
     azimuth_sidelobe_db: float = -25.0
     azimuth_sidelobe_offset: int = 4  # azimuth rows between main lobe and first sidelobe
     ring_db: float = 14.0  # near-range ring (antenna leakage) peak above the far noise
@@ -78,6 +77,7 @@ class RadarModelParams:
     ghost_double_bounce_db: float = -22.0
     ghost_mirror_db: float = -12.0
     ground_grazing_exp: float = 1.5  # ground clutter ~ sin(grazing)^n
+    ground_db: float = 0.0  # scale of all ground clutter relative to the material table
     texture_db: float = 6.0  # static per-cell roughness of backscatter (std, dB)
     diffuse_floor: float = 0.15  # backscatter at grazing incidence (window frames, ledges, pipes)
     near_fade_m: float = 3.0  # near-range sensitivity control: power * (r^2 / (r^2 + r0^2))^2
@@ -133,6 +133,16 @@ class _ElevationPattern:
 _PATTERNS: dict[tuple, _ElevationPattern] = {}
 _TEXTURE = np.exp(np.random.default_rng(_TEXTURE_SEED).standard_normal(_TEXTURE_SIZE).astype(np.float32)
                   * np.float32(np.log(10) / 10))  # 10^(N(0,1)/10); raised to texture_db per use
+
+
+_TEXTURES: dict[float, np.ndarray] = {}
+
+
+def _texture(std_db: float) -> np.ndarray:
+    """The static roughness table raised to `std_db` (lognormal factors with that dB spread)."""
+    if std_db not in _TEXTURES:
+        _TEXTURES[std_db] = (_TEXTURE ** np.float32(std_db)).astype(np.float32)
+    return _TEXTURES[std_db]
 
 
 def _pattern(p: RadarModelParams) -> _ElevationPattern:
@@ -232,22 +242,23 @@ def radar_geometry(world: World, radar_pose: Pose2, velocity: tuple[float, float
     obj = M.RADAR_BACKSCATTER[prof.material] * inc * vis
     if model.texture_db > 0:
         h = (prof.cell * 2654435761) >> 13 & (_TEXTURE_SIZE - 1)
-        obj *= _TEXTURE[h] ** np.float32(model.texture_db)
+        obj *= _texture(model.texture_db)[h]
     if model.penetration_m > 0:
         # Rough facades (recessed windows, balconies): a decaying tail just behind the face.
         a = np.float32(np.exp(-step / model.penetration_m))
-        hard = np.where(opaque, obj, 0.0)
+        hard = np.where(opaque, obj, np.float32(0.0))
         tail = np.zeros_like(obj)
-        for k in range(1, min(6, n_s)):  # a few samples are enough for a short decay
-            tail[:, k:] += hard[:, :-k] * a ** k
-        obj += tail * np.float32(0.5)
+        for k in range(1, min(6, n_s)):  # a few samples hold all of a short decay
+            tail[:, k:] += hard[:, :-k] * np.float32(a ** k)
+        obj += np.float32(0.5) * tail
     _spread_grazing(obj, rows, cols, cos_inc, prof.ranges_m, step, np.deg2rad(model.beam_azimuth_fwhm_deg))
     # Ground: the elevation band each sample newly exposes above the horizon.
     # (`horizon` already holds the ground elevation of the previous sample.)
     g_new = pat.cum(e_g) - pat.cum(horizon)
     np.maximum(g_new, 0.0, out=g_new)
     graz = np.sin(np.clip(-e_g, 1e-3, None)) / np.float32(np.sin(np.pi / 4))
-    gnd = M.RADAR_GROUND_BACKSCATTER[prof.ground_material] * graz ** np.float32(model.ground_grazing_exp) * g_new
+    gnd_bs = M.RADAR_GROUND_BACKSCATTER * np.float32(10 ** (model.ground_db / 10))
+    gnd = gnd_bs[prof.ground_material] * graz ** np.float32(model.ground_grazing_exp) * g_new
     power = ((obj + gnd) * t_before).astype(np.float32)
     ghosts = _ghosts(world, prof, power, origins, angles, occ, float(sensor_z), model, step, n_s)
     return RadarGeometry(power, prof.ranges_m, ghosts)
@@ -393,10 +404,11 @@ class RadarRenderer:
         if m.skirt_db > -100:
             # Phase-noise skirt: a strong return leaks along its azimuth row, both ways
             # (the radial streaks through bright targets in real scans).
-            a = float(np.exp(-m.sample_step_bins * p.range_resolution_m / m.skirt_length_m))
-            fwd = lfilter([1.0], [1.0, -a], sig, axis=1)
-            bwd = lfilter([1.0], [1.0, -a], sig[:, ::-1], axis=1)[:, ::-1]
-            sig += np.float32(10 ** (m.skirt_db / 10)) * (fwd + bwd).astype(np.float32)
+            # Two box passes = a triangle of half-length w with peak 1/w; scaled to peak 1.
+            w = max(1, int(round(m.skirt_length_m / (m.sample_step_bins * p.range_resolution_m))))
+            sk = cv2.blur(cv2.blur(sig, (w, 1), borderType=cv2.BORDER_REPLICATE), (w, 1),
+                          borderType=cv2.BORDER_REPLICATE)
+            sig += np.float32(2 * 10 ** (m.skirt_db / 10) * w) * sk
         sl = np.float32(10 ** (m.azimuth_sidelobe_db / 10))
         o = m.azimuth_sidelobe_offset
         sig += sl * (np.roll(sig, o, axis=0) + np.roll(sig, -o, axis=0))

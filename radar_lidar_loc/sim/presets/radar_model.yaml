@@ -1,20 +1,20 @@
 # Radar model parameters read by radar_lidar_loc.sim.radar_model (see docs/simulator.md).
 # gain_db, noise_db, noise_near_db, span_db, range_exponent are fitted by
 # scripts/calibrate_radar.py against the real Oxford sample; the rest are set by hand.
-# Fit: real {'p50': 0.0235, 'p90': 0.1137, 'p99': 0.2902, 'zero_fraction': 0.3496, 'azimuth_cv': 0.4783}, simulated {'p50': 0.0275, 'p90': 0.102, 'p99': 0.3686, 'zero_fraction': 0.2967, 'azimuth_cv': 0.1482}
-# Surface returns stand 23.9 dB above the noise.
+# Fit: real {'p50': 0.0235, 'p90': 0.1137, 'p99': 0.2902, 'zero_fraction': 0.3496, 'azimuth_cv': 0.4783}, simulated {'p50': 0.0275, 'p90': 0.098, 'p99': 0.3725, 'zero_fraction': 0.294, 'azimuth_cv': 0.1558}
+# Surface returns stand 24.9 dB above the noise.
 mount_height_m: 1.9
 beam_azimuth_fwhm_deg: 1.8
 elevation_fwhm_deg: 1.8
 fill_in_min_deg: -25.0
 fill_in_level: 1.0
 sample_step_bins: 6
-range_exponent: 1.5
-gain_db: 57.249
-noise_db: 1.763
-noise_near_db: -3.382
-noise_decay_m: 40.0
-span_db: 60.0
+range_exponent: 1.989
+gain_db: 63.232
+noise_db: 2.05
+noise_near_db: 3.0
+noise_decay_m: 100.0
+span_db: 70.0
 looks: 2
 saturation: 0.42
 max_output: 0.5333
@@ -23,12 +23,13 @@ skirt_db: -38.0
 skirt_length_m: 8.0
 azimuth_sidelobe_db: -25.0
 azimuth_sidelobe_offset: 4
-ring_db: 14.0
+ring_db: 8.0
 ring_range_m: 0.9
 ring_width_m: 0.5
 ghost_double_bounce_db: -22.0
 ghost_mirror_db: -12.0
 ground_grazing_exp: 1.5
+ground_db: -20.0
 texture_db: 6.0
 diffuse_floor: 0.15
 near_fade_m: 8.0
