@@ -10,6 +10,7 @@ radar_lidar_loc/sim/presets/radar_model.yaml (the file the simulator reads). It 
 how far surface returns stand above the noise (the look: facades must stand well clear).
 
 Usage: .venv/bin/python scripts/calibrate_radar.py [--data DIR] [--scans N] [--iters N] [--dry-run]
+       .venv/bin/python scripts/calibrate_radar.py --images docs   (side-by-side PNGs and world maps only)
 """
 
 from __future__ import annotations
@@ -99,13 +100,61 @@ def surface_contrast_db(gen, geoms, model) -> float:
     return float(10 * np.log10(np.median(vals))) if vals else float("nan")
 
 
+def write_images(out: Path, data_dir: Path) -> None:
+    """docs PNGs: real vs simulated urban scan (polar, Cartesian) and one map per world preset."""
+    import cv2
+
+    from radar_lidar_loc.sim import materials as M
+    from radar_lidar_loc.sim.presets import PRESETS
+    from radar_lidar_loc.sim.world import World
+
+    out.mkdir(parents=True, exist_ok=True)
+    real = PolarScan.from_oxford_png(sorted((data_dir / "radar").glob("*.png"))[3])
+    gen = SampleGenerator("urban", 21)
+    rng = np.random.default_rng(3)
+    sim = gen.radar_scan(gen.random_road_pose(rng), (8.0, 0.0, 0.0), rng=rng)
+
+    def u8(x):  # display gain: 0.45 -> white (the real sensor saturates at 0.53)
+        return (np.clip(x / 0.45, 0, 1) * 255).astype(np.uint8)
+
+    def label(img, text):
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+        cv2.putText(img, text, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (0, 200, 255), 2)
+        return img
+
+    pol = [label(u8(s.intensities[:, :1600]), t) for s, t in ((real, "real Oxford (0-69 m)"),
+                                                              (sim, "simulated urban (0-69 m)"))]
+    cv2.imwrite(str(out / "sim_real_vs_sim_polar.png"), np.vstack([pol[0], np.full((6, 1600, 3), 255, np.uint8), pol[1]]))
+    car = [label(u8(s.to_cartesian(0.25, 501)), t) for s, t in ((real, "real Oxford, 125 m x 125 m"),
+                                                                (sim, "simulated urban"))]
+    cv2.imwrite(str(out / "sim_real_vs_sim_cartesian.png"), np.hstack([car[0], np.full((501, 6, 3), 255, np.uint8), car[1]]))
+    colours = {M.BUILDING: (120, 120, 200), M.WALL: (60, 60, 160), M.FENCE: (0, 160, 220), M.FOLIAGE: (40, 160, 40),
+               M.TRUNK: (20, 80, 20), M.POLE: (255, 255, 255), M.KERB: (90, 90, 90), M.SIGN: (255, 255, 0)}
+    for name in PRESETS:
+        w = World.generate(name, 0)
+        step = max(1, int(round(1.0 / w.resolution_m)))  # 1 m per pixel
+        g = cv2.resize(w.ground_material.astype(np.uint8), (w.material.shape[1] // step, w.material.shape[0] // step),
+                       interpolation=cv2.INTER_NEAREST)
+        ground = np.array([(70, 70, 70), (150, 150, 150), (60, 110, 60), (140, 90, 30)], np.uint8)
+        img = ground[g]
+        mat = w.material[::step, ::step]
+        for m_id, col in colours.items():
+            img[mat == m_id] = col
+        cv2.imwrite(str(out / f"world_{name}.png"), cv2.resize(np.flipud(img), (1000, 1000),
+                                                               interpolation=cv2.INTER_AREA))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA)
     ap.add_argument("--scans", type=int, default=4)
     ap.add_argument("--iters", type=int, default=160)
     ap.add_argument("--dry-run", action="store_true", help="print the fit, do not write the YAML")
+    ap.add_argument("--images", type=Path, help="only write the docs PNGs into this directory")
     args = ap.parse_args()
+    if args.images is not None:
+        write_images(args.images, args.data)
+        return 0
     real = real_stats(args.data)
     base = load_radar_model()
     gen, geoms = calibration_scans(args.scans, base)

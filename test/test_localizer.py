@@ -71,7 +71,7 @@ def test_kidnap_triggers_relocalization_and_recovery(world):
     # From scan 15 on the vehicle is carried 60 m further along (the radar sees another place);
     # odometry knows nothing of it.
     kidnapped = truth[:15] + [p @ Pose2(60.0, 0.0, 0.0) for p in truth[15:]]
-    keyframes = drive(40, Pose2(150.0, 290.0, 0.0), step=6.0)
+    keyframes = drive(24, Pose2(150.0, 290.0, 0.0), step=6.0)
     gl = KeyframeGlobalLocalizer(world, keyframes)
     loc = make_localizer(world, gl, lost_after_failures=3, relocalize_every=1)
     results = [loc.process(i * 250_000_000, radar_scan(world, kidnapped[i] @ E, i * 250_000, rng), odom[i])

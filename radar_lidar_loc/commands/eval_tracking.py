@@ -30,6 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, help="YAML with LocalizerConfig fields (e.g. config/tracker.yaml's "
                                                     "tracker.ros__parameters.localizer section as a plain mapping)")
     parser.add_argument("--weights", type=Path, help="tracking weights (default: the shipped ones)")
+    parser.add_argument("--global-weights", type=Path, help="place-recognition weights (default: the shipped ones)")
     parser.add_argument("--initial", choices=["global", "ground_truth"], default="global",
                         help="initial pose from global localization (default) or the first ground-truth pose")
     parser.add_argument("--methods", nargs="+", default=["shared_embedding", "odometry_only", "handcrafted"],
@@ -72,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     if args.initial == "global":
         from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer
 
-        gl = GlobalLocalizer(store)
+        gl = GlobalLocalizer(store, weights=args.global_weights)
     e = session.info.base_to_radar
     locs = {}
     for i, m in enumerate(args.methods):

@@ -20,7 +20,8 @@ Physically motivated, stage by stage (all in the `radar` frame's own azimuth/ran
    beam smearing and sidelobes, a phase-noise skirt along range, receiver noise falling with range, multi-look speckle
    correlated in range and azimuth, a log detector (output 0 at the detector floor: most of the
    noise clips to 0, as in the real sensor) with saturation, the near-range ring; then one
-   remap to the 3768 fine bins that also applies the Doppler range shift, and 8-bit quantisation.
+   remap to the 3768 fine bins that also applies the Doppler range shift, and 8-bit quantisation
+   onto the real detector's sparse low output levels.
 
 Parameters marked "calibrated" are fitted by `scripts/calibrate_radar.py` against the real
 Oxford sample and stored in `sim/presets/radar_model.yaml`.
@@ -129,6 +130,13 @@ class _ElevationPattern:
         np.clip(idx, 0, self.n - 1, out=idx)
         return self.table[idx]
 
+
+# The real detector's lowest output levels are sparse (0, 6, 9, 12, 14, 15, 17, 18, then every
+# integer): map the simulated 8-bit values onto the nearest of them.
+_REAL_LOW_LEVELS = np.array([0, 6, 9, 12, 14, 15, 17, 18])
+_LEVELS = np.arange(256)
+_LEVELS[:19] = _REAL_LOW_LEVELS[np.abs(np.arange(19)[:, None] - _REAL_LOW_LEVELS[None, :]).argmin(axis=1)]
+_LEVELS = _LEVELS.astype(np.uint8)
 
 _PATTERNS: dict[tuple, _ElevationPattern] = {}
 _TEXTURE = np.exp(np.random.default_rng(_TEXTURE_SEED).standard_normal(_TEXTURE_SIZE).astype(np.float32)
@@ -434,7 +442,7 @@ class RadarRenderer:
         v = np.broadcast_to(np.arange(a_n, dtype=np.float32)[:, None], (a_n, p.range_bins))
         fine = cv2.remap(x.astype(np.float32), np.ascontiguousarray(u), np.ascontiguousarray(v), cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_REPLICATE)
-        q = np.clip(np.rint(fine * 255.0), 0, 255).astype(np.uint8)
+        q = _LEVELS[np.clip(np.rint(fine * 255.0), 0, 255).astype(np.uint8)]
         out = q.astype(np.float32) * np.float32(1.0 / 255.0)
         enc = (np.arange(a_n) * p.encoder_size // a_n).astype(np.uint16)
         period_us = 1e6 / p.rotation_hz

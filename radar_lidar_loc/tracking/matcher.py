@@ -27,6 +27,7 @@ import math
 import time
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -146,6 +147,28 @@ def warp_radar(e_radar: torch.Tensor, angles: torch.Tensor, g_frac: torch.Tensor
     return out.reshape(b, r, c, n, n)
 
 
+def warp_radar_fast(e_radar: np.ndarray, angles: np.ndarray, g_frac: np.ndarray, cfg: MatcherConfig) -> torch.Tensor:
+    """`warp_radar` for one scan at inference, with OpenCV (same geometry; not differentiable).
+
+    e_radar (C, H, W) float32 numpy (C <= 4); angles (R,) rad; g_frac (2,) m -> (1, R, C, N, N).
+    Output pixel (column c, row r) samples the source at the affine map written out in the body.
+    """
+    c_, h, w = e_radar.shape
+    n, res = cfg.fft_px, cfg.resolution_m
+    c0n, c0h, c0w = (n - 1) / 2.0, (h - 1) / 2.0, (w - 1) / 2.0
+    gx, gy = float(g_frac[0]) / res, float(g_frac[1]) / res
+    hwc = np.ascontiguousarray(np.moveaxis(e_radar, 0, -1))
+    out = np.empty((len(angles), c_, n, n), np.float32)
+    for j, a in enumerate(angles):
+        ca, sa = math.cos(a), math.sin(a)
+        m = np.array([[ca, -sa, c0w + sa * (c0n - gx) - ca * (c0n - gy)],
+                      [sa, ca, c0h - ca * (c0n - gx) - sa * (c0n - gy)]])
+        wimg = cv2.warpAffine(hwc, m, (n, n), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        out[j] = wimg.reshape(n, n, c_).transpose(2, 0, 1)
+    return torch.from_numpy(out)[None]
+
+
 def disc_mask(g_frac: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
     """(B, N, N) float mask of the scored radar disc centred at g_frac (metres) in the canvas."""
     vx, vy = _canvas_coords(cfg.fft_px, cfg.resolution_m, g_frac.device)
@@ -154,7 +177,7 @@ def disc_mask(g_frac: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
 
 
 def candidate_distances(e_radar: torch.Tensor, e_map: torch.Tensor, phi: torch.Tensor, g_frac: torch.Tensor,
-                        cfg: MatcherConfig) -> torch.Tensor:
+                        cfg: MatcherConfig, fast_warp: bool = False) -> torch.Tensor:
     """Mean squared embedding distance for every candidate, (B, R, S, S).
 
     e_radar (B, C, H, W): radar embedding in the predicted radar frame. e_map (B, C, N, N): map
@@ -165,7 +188,11 @@ def candidate_distances(e_radar: torch.Tensor, e_map: torch.Tensor, phi: torch.T
     thetas = torch.as_tensor(cfg.thetas_rad, dtype=torch.float32, device=e_radar.device)
     angles = phi[:, None].to(torch.float32) + thetas[None, :]
     mask = disc_mask(g_frac, cfg)  # (B, N, N)
-    a = warp_radar(e_radar, angles, g_frac, cfg) * mask[:, None, None]
+    if fast_warp and e_radar.shape[0] == 1 and e_radar.shape[1] <= 4 and not e_radar.requires_grad:
+        warped = warp_radar_fast(e_radar[0].numpy(), angles[0].numpy(), g_frac[0].numpy(), cfg)
+    else:
+        warped = warp_radar(e_radar, angles, g_frac, cfg)
+    a = warped * mask[:, None, None]
     t1 = (a * a).sum(dim=(2, 3, 4))  # (B, R)
     fa = torch.fft.rfft2(a)
     fm = torch.fft.rfft2(e_map)[:, None]
@@ -219,15 +246,25 @@ class LearnedEmbedder:
 
     name = "shared_embedding"
 
-    def __init__(self, net) -> None:
+    def __init__(self, net, jit: bool = True) -> None:
         self.net = net.eval().to(memory_format=torch.channels_last)
         self.temperature = float(net.temperature.detach())
+        self._fn = self.net
+        if jit:
+            # A frozen trace folds batch norm into the convolutions (~20 % faster on CPU); the
+            # network is fully convolutional, so the trace serves every image size.
+            try:
+                with torch.no_grad():
+                    x = torch.zeros(1, 1, 64, 64).contiguous(memory_format=torch.channels_last)
+                    self._fn = torch.jit.freeze(torch.jit.trace(self.net, x))
+            except (RuntimeError, TypeError):  # tracing is an optimisation only
+                self._fn = self.net
 
     @torch.inference_mode()
     def embed(self, image: np.ndarray, kind: str) -> torch.Tensor:
         """(W, W) float32 image -> (C, W, W) embedding; `kind` is 'radar' or 'map' (same net)."""
         x = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))[None, None]
-        return self.net(x.contiguous(memory_format=torch.channels_last))[0].contiguous()
+        return self._fn(x.contiguous(memory_format=torch.channels_last))[0].contiguous()
 
 
 class RawEmbedder:
@@ -329,7 +366,7 @@ class Matcher:
         with torch.inference_mode():
             e_r = self.embedder.embed(bev, "radar")[None]
             crop = self._e_map[:, m0r:m0r + n, m0c:m0c + n][None]
-            d = candidate_distances(e_r, crop, phi, g_frac, cfg)
+            d = candidate_distances(e_r, crop, phi, g_frac, cfg, fast_warp=True)
             temp = self.embedder.temperature
             if temp is None:  # handcrafted: scale by this scan's own spread of distances
                 flat = d.reshape(-1)
