@@ -55,7 +55,7 @@ def test_tracks_synthetic_drive_better_than_odometry(world):
     for i, (t, o) in enumerate(zip(truth, odom, strict=True)):
         res = loc.process(i * 250_000_000, radar_scan(world, t @ E, i * 250_000, rng), o)
         errs.append(res.pose.distance(t))
-        dr.append((odom[0].inverse() @ o))
+        dr.append(odom[0].inverse() @ o)
     assert res.status == "tracking" and res.update is not None
     assert max(errs[5:]) < 0.4
     assert abs(math.degrees(res.pose.yaw - truth[-1].yaw)) < 0.5

@@ -113,3 +113,17 @@ def test_bad_inputs_are_rejected(world):
         m.match(np.zeros((256, 256), np.float32), p @ Pose2(60.0, 0.0, 0.0))
     with pytest.raises(BadInputError, match="fft_px"):
         MatcherConfig(disc_radius_px=126)
+
+
+def test_fast_warp_equals_torch_warp():
+    from radar_lidar_loc.tracking.matcher import warp_radar, warp_radar_fast
+
+    cfg = MatcherConfig()
+    e = torch.rand(1, 4, 256, 256, generator=torch.Generator().manual_seed(1))
+    angles = torch.tensor([[0.3, -0.05]])
+    g = torch.tensor([[0.2, -0.1]])
+    ref = warp_radar(e, angles, g, cfg)
+    fast = warp_radar_fast(e[0].numpy(), angles[0].numpy(), g[0].numpy(), cfg)
+    inner = (slice(None), slice(None), slice(None), slice(20, 236), slice(20, 236))
+    assert torch.allclose(ref[inner], fast[inner], atol=0.03)
+    assert (ref[inner] - fast[inner]).abs().mean() < 0.005

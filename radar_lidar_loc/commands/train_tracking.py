@@ -28,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pairs", type=int, help="training pairs")
     parser.add_argument("--val-pairs", type=int, help="validation pairs")
     parser.add_argument("--epochs", type=int, help="epochs")
+    parser.add_argument("--init", type=Path, help="start from these weights (fine-tuning) instead of random")
+    parser.add_argument("--lr", type=float, help="learning rate")
+    parser.add_argument("--sample-seed", type=int, help="seed of the pair sampling (places, offsets)")
     parser.add_argument("--force", action="store_true", help="overwrite an existing weights file")
 
 
@@ -85,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         raise BadInputError(f"{out} exists: pass --force to overwrite it")
     cfg = load_config(TrackingTrainConfig, args.config) if args.config else TrackingTrainConfig()
     overrides = {"presets": args.presets, "train_seeds": args.seeds, "train_pairs": args.pairs,
-                 "val_pairs": args.val_pairs, "epochs": args.epochs}
+                 "val_pairs": args.val_pairs, "epochs": args.epochs, "lr": args.lr, "sample_seed": args.sample_seed}
     cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
     set_threads()
     from radar_lidar_loc.sim.samples import SampleGenerator
@@ -98,6 +101,10 @@ def run(args: argparse.Namespace) -> int:
         train_set = make_pairs(train_gens, cfg.train_pairs, cfg, rng, bar)
         val_set = make_pairs(val_gens, cfg.val_pairs, cfg, rng, bar)
     net = TrackingNet(cfg.spec)
+    if args.init:
+        from radar_lidar_loc.nn.weights import load_into
+
+        load_into(net, args.init)
 
     def bar_factory(total, desc):
         return tqdm(total=total, desc=desc, unit="batch")
@@ -107,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
         "command": "rll train tracking " + " ".join(sys.argv[3:] if sys.argv[1:3] == ["train", "tracking"] else sys.argv[1:]),
         "git_head": _git_head(),
         "config": config_to_dict(cfg),
+        "init": str(args.init) if args.init else None,
         "train_seeds": list(cfg.train_seeds),
         "val_seeds": list(cfg.val_seeds),
         "eval_seeds_excluded": ">= 1000",

@@ -275,7 +275,7 @@ class TrackerNode:
     def on_scan(self, stamp_ns: int, scan: PolarScan, stamp_msg) -> None:
         if self.localizer.map_store is None:
             self.diag.status(DiagnosticsReporter.WARN, "waiting for a map on /map/local")
-            self.log.info("wait-map", "tracker: scan received, still waiting for a map on /map/local")
+            self.log.warn("wait-map", "tracker: scan received, still waiting for a map on /map/local")
             return
         self.global_source.scan_stamp_ns = stamp_ns
         odom = self._odom_at(stamp_ns)
@@ -287,7 +287,7 @@ class TrackerNode:
             return
         if res is None:
             self.diag.status(DiagnosticsReporter.WARN, "waiting for an initial pose (/initialpose or global localization)")
-            self.log.info("wait-pose", "tracker: waiting for an initial pose (/initialpose or /global_localization/pose)")
+            self.log.warn("wait-pose", "tracker: waiting for an initial pose (/initialpose or /global_localization/pose)")
             return
         self.diag.count("scans_tracked")
         self.pose_pub.publish(pose_to_msg(res.pose, res.covariance, stamp_msg, "map"))

@@ -16,7 +16,8 @@ Per scan (`process`):
 5. Loss of track: `lost_after_failures` failed matches in a row (gated out, unconfident or at the
    search edge) or a position standard deviation above `lost_position_std_m` -> lost. While lost,
    global localization is tried every `relocalize_every` scans; a confident answer re-initialises
-   the filter (a relocalization) and tracking resumes.
+   the filter (a relocalization) and tracking resumes. `lost_after_failures` accepted matches in a
+   row while lost also end the loss (the track recovered by itself).
 """
 
 from __future__ import annotations
@@ -165,6 +166,7 @@ class Localizer:
         self._last_odom: Pose2 | None = None
         self._velocity = np.zeros(3)
         self._failures = 0
+        self._successes = 0
         self._lost = False
         self._since_reloc_try = 0
         if self.matcher is not None:
@@ -194,6 +196,7 @@ class Localizer:
                             math.radians(self.cfg.initial_std_deg) ** 2])
         self.ekf.initialize(pose, cov3)
         self._failures = 0
+        self._successes = 0
         self._lost = False
         self._velocity = np.zeros(3)
         self._last_odom = None
@@ -228,6 +231,9 @@ class Localizer:
             match, update = self._match_and_update(scan)
             ok = update is not None and update.accepted
             self._failures = 0 if ok else self._failures + 1
+            self._successes = self._successes + 1 if ok else 0
+            if self._lost and self._successes >= self.cfg.lost_after_failures:
+                self._lost = False  # matches agree with the track again: recovered without a global fix
         pos_std = math.sqrt(max(self.ekf.covariance[0, 0], self.ekf.covariance[1, 1]))
         if self.matcher is not None and (self._failures >= self.cfg.lost_after_failures
                                          or pos_std > self.cfg.lost_position_std_m):
