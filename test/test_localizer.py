@@ -64,6 +64,7 @@ def test_tracks_synthetic_drive_better_than_odometry(world):
     assert (truth[0] @ dr[-1]).distance(truth[-1]) > 5 * max(errs[5:])
 
 
+@pytest.mark.slow
 def test_kidnap_triggers_relocalization_and_recovery(world):
     rng = np.random.default_rng(1)
     truth = drive(40, Pose2(150.0, 290.0, 0.0))

@@ -127,3 +127,17 @@ def test_fast_warp_equals_torch_warp():
     inner = (slice(None), slice(None), slice(None), slice(20, 236), slice(20, 236))
     assert torch.allclose(ref[inner], fast[inner], atol=0.03)
     assert (ref[inner] - fast[inner]).abs().mean() < 0.005
+
+
+def test_fast_motion_compensated_bev_matches_full_compensation():
+    from conftest import oxford_scan_paths
+
+    from radar_lidar_loc.radar import PolarScan
+    from radar_lidar_loc.tracking.bev import radar_bev
+
+    scan = PolarScan.from_oxford_png(oxford_scan_paths()[1])
+    ref = scan.motion_compensated(8.0, 0.0, 0.05).to_cartesian(0.5, 256)
+    fast = radar_bev(scan, 0.5, 256, (8.0, 0.0, 0.05))
+    raw = radar_bev(scan, 0.5, 256, None)
+    assert np.array_equal(raw, scan.to_cartesian(0.5, 256))
+    assert np.abs(fast - ref).mean() < 0.3 * np.abs(raw - ref).mean()

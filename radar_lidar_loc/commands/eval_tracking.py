@@ -116,7 +116,11 @@ def run(args: argparse.Namespace) -> int:
     if not gt_poses:
         raise BadInputError(f"{args.query} has no radar frames with ground truth: cannot evaluate")
     gt_arr = np.asarray(gt_poses)
-    result = {"sequence": session.path.name if hasattr(session, "path") else Path(args.query).name,
+    prov = getattr(session.info, "provenance", None) or {}
+    name = Path(args.query).resolve().name
+    if "world" in prov and "seed" in prov:  # simulated: say which world and drive
+        name = f"{prov['world']}-seed{prov['seed']}-{prov.get('role', name)}"
+    result = {"sequence": name,
               "frames": len(gt_poses), "distance_m": round(path_length(gt_arr), 2), "methods": {}}
     series, trajs = {}, {}
     t0 = gt_stamps[0]

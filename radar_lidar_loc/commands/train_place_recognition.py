@@ -53,6 +53,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-places", type=int, default=None)
     p.add_argument("--lr", type=float, default=None)
     p.add_argument("--margin", type=float, default=None)
+    p.add_argument("--hard-negative-fraction", type=float, default=None,
+                   help="share of batch-hard negatives (the rest random valid ones), default 1")
     p.add_argument("--cache", type=Path, default=None, help="sample cache folder (default: under the temp dir)")
     p.add_argument("--plot", type=Path, default=None, help="loss-curve PNG (default: next to --out)")
     p.add_argument("--force", action="store_true", help="overwrite an existing weights file")
@@ -69,7 +71,8 @@ def _config(args):
     over["presets"] = presets
     for name, attr in (("seeds", "train_seeds"), ("val_seed", "val_seed"), ("routes_per_world", "routes_per_world"),
                        ("workers", "workers"),
-                       ("epochs", "epochs"), ("batch_places", "batch_places"), ("lr", "lr"), ("margin", "margin")):
+                       ("epochs", "epochs"), ("batch_places", "batch_places"), ("lr", "lr"), ("margin", "margin"),
+                       ("hard_negative_fraction", "hard_negative_fraction")):
         v = getattr(args, name)
         if v is not None:
             over[attr] = v

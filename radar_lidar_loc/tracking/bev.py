@@ -15,7 +15,7 @@ import numpy as np
 
 from radar_lidar_loc.radar import PolarScan
 
-_GRID_CACHE: dict[tuple[float, int], tuple[np.ndarray, np.ndarray]] = {}
+_GRID_CACHE: dict = {}
 
 
 def _pixel_points(res: float, width: int) -> tuple[np.ndarray, np.ndarray]:
@@ -25,7 +25,16 @@ def _pixel_points(res: float, width: int) -> tuple[np.ndarray, np.ndarray]:
         half = (width / 2.0 - 0.5) * res if width % 2 == 0 else (width // 2) * res
         coords = np.linspace(-half, half, width)
         right, fwd = np.meshgrid(coords, -coords)
-        _GRID_CACHE[key] = (fwd, -right)
+        _GRID_CACHE[key] = (fwd.astype(np.float32), (-right).astype(np.float32))
+    return _GRID_CACHE[key]
+
+
+def _angle_cw(res: float, width: int) -> np.ndarray:
+    """Clockwise angle from forward (rad) of every pixel of the grid, cached."""
+    key = ("angle", res, width)
+    if key not in _GRID_CACHE:
+        px, py = _pixel_points(res, width)
+        _GRID_CACHE[key] = np.mod(-np.arctan2(py, px), 2.0 * np.pi).astype(np.float32)
     return _GRID_CACHE[key]
 
 
@@ -44,15 +53,16 @@ def radar_bev(scan: PolarScan, resolution_m: float, width_px: int,
     step = float(az[1] - az[0])
     t_rows = (scan.timestamps_us - scan.stamp_us).astype(np.float64) * 1e-6
     px, py = _pixel_points(float(resolution_m), int(width_px))
-    qx, qy = px, py
-    for _ in range(2):
-        ang_cw = np.mod(-np.arctan2(qy, qx), 2.0 * np.pi)
-        row = np.clip((ang_cw - az[0]) / step, 0.0, a - 1.0)
-        t = np.interp(row, np.arange(a), t_rows)
-        th = wz * t
-        dx, dy = px - vx * t, py - vy * t
-        c, s = np.cos(th), np.sin(th)
-        qx, qy = c * dx + s * dy, -s * dx + c * dy  # R(-th) (p - v t)
+    # The azimuth (hence time) that saw a pixel is taken from the pixel's own direction: one
+    # fixed-point step; the next step would move it by (motion during the sweep) / range, which
+    # only matters within a few metres of the sensor. float32 throughout (this runs every scan).
+    ang_cw = _angle_cw(float(resolution_m), int(width_px))
+    row = np.clip((ang_cw - np.float32(az[0])) / np.float32(step), 0.0, a - 1.0)
+    t = np.interp(row, np.arange(a, dtype=np.float32), t_rows.astype(np.float32)).astype(np.float32)
+    th = np.float32(wz) * t
+    dx, dy = px - np.float32(vx) * t, py - np.float32(vy) * t
+    c, s = 1.0 - 0.5 * th * th, th  # cos/sin of the small sweep rotation (|th| < 0.1 rad)
+    qx, qy = c * dx + s * dy, -s * dx + c * dy  # R(-th) (p - v t)
     rng = np.hypot(qx, qy)
     ang_cw = np.mod(-np.arctan2(qy, qx), 2.0 * np.pi)
     map_u = ((rng - scan.range_resolution_m / 2.0) / scan.range_resolution_m).astype(np.float32)

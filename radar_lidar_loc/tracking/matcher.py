@@ -23,6 +23,7 @@ marginals the classes the training loss scores. Everything is torch and differen
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -169,6 +170,13 @@ def warp_radar_fast(e_radar: np.ndarray, angles: np.ndarray, g_frac: np.ndarray,
     return torch.from_numpy(out)[None]
 
 
+@functools.lru_cache(maxsize=4)
+def _radar_disc(h: int, w: int, radius_px: int) -> np.ndarray:
+    """(H, W) float32 disc of `radius_px` around the image centre (the scored radar area)."""
+    r, c = np.meshgrid(np.arange(h) - (h - 1) / 2.0, np.arange(w) - (w - 1) / 2.0, indexing="ij")
+    return ((r * r + c * c) <= radius_px ** 2).astype(np.float32)
+
+
 def disc_mask(g_frac: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
     """(B, N, N) float mask of the scored radar disc centred at g_frac (metres) in the canvas."""
     vx, vy = _canvas_coords(cfg.fft_px, cfg.resolution_m, g_frac.device)
@@ -189,10 +197,13 @@ def candidate_distances(e_radar: torch.Tensor, e_map: torch.Tensor, phi: torch.T
     angles = phi[:, None].to(torch.float32) + thetas[None, :]
     mask = disc_mask(g_frac, cfg)  # (B, N, N)
     if fast_warp and e_radar.shape[0] == 1 and e_radar.shape[1] <= 4 and not e_radar.requires_grad:
-        warped = warp_radar_fast(e_radar[0].numpy(), angles[0].numpy(), g_frac[0].numpy(), cfg)
+        # Inference: mask in the radar frame first (the disc maps onto the canvas disc), so the
+        # warped image needs no second pass; it differs from the training path only at the rim.
+        masked = e_radar[0].numpy() * _radar_disc(e_radar.shape[-2], e_radar.shape[-1], cfg.disc_radius_px)
+        a = warp_radar_fast(masked, angles[0].numpy(), g_frac[0].numpy(), cfg)
     else:
-        warped = warp_radar(e_radar, angles, g_frac, cfg)
-    a = warped * mask[:, None, None]
+        a = warp_radar(e_radar, angles, g_frac, cfg) * mask[:, None, None]
+    e_map = e_map.contiguous()
     t1 = (a * a).sum(dim=(2, 3, 4))  # (B, R)
     fa = torch.fft.rfft2(a)
     fm = torch.fft.rfft2(e_map)[:, None]

@@ -60,8 +60,10 @@ def triplet_loss_all_combinations(anchor, positive, negative, margin: float):
 
 
 def mine_negatives(anchor, candidates, anchor_xy: np.ndarray, anchor_world: np.ndarray,
-                   cand_xy: np.ndarray, cand_world: np.ndarray, negative_min_m: float) -> np.ndarray:
-    """Index of the hardest valid negative candidate per anchor (batch-hard mining).
+                   cand_xy: np.ndarray, cand_world: np.ndarray, negative_min_m: float,
+                   hard_fraction: float = 1.0, rng: np.random.Generator | None = None) -> np.ndarray:
+    """Index of a valid negative candidate per anchor: the hardest (batch-hard mining) for a
+    `hard_fraction` of the anchors, a uniformly random valid one for the others.
 
     Args:
         anchor: (B, 2, D) descriptors; candidates: (C, 2, D).
@@ -81,7 +83,12 @@ def mine_negatives(anchor, candidates, anchor_xy: np.ndarray, anchor_world: np.n
     if not valid.any(axis=1).all():
         raise BadInputError("a batch anchor has no valid negative: use more places per batch")
     d = np.where(valid, d, np.inf)
-    return np.argmin(d, axis=1)
+    out = np.argmin(d, axis=1)
+    if hard_fraction < 1.0:
+        rng = rng or np.random.default_rng()
+        for i in np.nonzero(rng.uniform(size=len(out)) >= hard_fraction)[0]:
+            out[i] = rng.choice(np.nonzero(valid[i])[0])
+    return out
 
 
 # ------------------------------------------------------------------------------------------ data
@@ -276,6 +283,7 @@ class TrainConfig:
     lr: float = 2e-3
     lr_decay: float = 0.88
     margin: float = 0.5
+    hard_negative_fraction: float = 1.0                     # the rest of the negatives: random valid ones
     seed: int = 0
     workers: int = 2                                        # sample-rendering processes
     samples: SampleConfig = field(default_factory=SampleConfig)
@@ -387,7 +395,7 @@ def train(cfg: TrainConfig, train_set: PlaceSamples, val_set: PlaceSamples, prog
             cand_world = np.repeat(train_set.world[idx], 2)
             # A place's own anchor and positive (within 1.5 m) are never valid negatives.
             neg_idx = mine_negatives(anchor, cands, train_set.poses[idx, 0, :2], train_set.world[idx], cand_xy,
-                                     cand_world, sc.negative_min_m)
+                                     cand_world, sc.negative_min_m, cfg.hard_negative_fraction, rng)
             loss, per = triplet_loss_all_combinations(anchor, positive, cands[neg_idx], cfg.margin)
             opt.zero_grad()
             loss.backward()

@@ -1,0 +1,39 @@
+"""`rll eval tracking` end to end on a short simulated drive: contract-3 JSON, TUM files, plots."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def _rll(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "radar_lidar_loc.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, env={"RLL_TORCH_THREADS": "1", "PATH": "/usr/bin:/bin"})
+
+
+@pytest.mark.slow
+def test_eval_tracking_on_short_simulated_drive(tmp_path):
+    sim = tmp_path / "sim"
+    p = _rll("simulate", "--world", "campus", "--seed", "1003", "--length-m", "80", "--out", str(sim))
+    assert p.returncode == 0, p.stderr[-2000:]
+    p = _rll("build-map", str(sim / "map_session"), "--out", str(tmp_path / "map"))
+    assert p.returncode == 0, p.stderr[-2000:]
+    out, tum = tmp_path / "res.json", tmp_path / "est.tum"
+    p = _rll("eval", "tracking", "--map", str(tmp_path / "map"), "--query", str(sim / "query_session"),
+             "--json", str(out), "--tum", str(tum), "--initial", "ground_truth")
+    assert p.returncode == 0, p.stderr[-2000:]
+    res = json.loads(out.read_text())
+    assert set(res) >= {"sequence", "frames", "distance_m", "methods"}
+    assert set(res["methods"]) == {"shared_embedding", "odometry_only", "handcrafted"}
+    for m in res["methods"].values():
+        assert set(m) == {"rmse_translation_m", "rmse_rotation_deg", "max_translation_error_m", "lost_frames",
+                          "relocalizations", "runtime_ms"}
+        assert set(m["runtime_ms"]) == {"median", "p95"}
+    lines = tum.read_text().splitlines()
+    assert len(lines) == res["frames"] and len(lines[0].split()) == 8
+    assert len((tmp_path / "est_ground_truth.tum").read_text().splitlines()) == res["frames"]
+    assert (tmp_path / "res_errors.png").stat().st_size > 1000 and (tmp_path / "res_trajectory.png").is_file()
+    assert res["methods"]["shared_embedding"]["rmse_translation_m"] < 1.0
