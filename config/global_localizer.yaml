@@ -1,8 +1,8 @@
 # Parameters of the `global_localizer` node
-# (ros2 run radar_lidar_loc global_localizer --ros-args --params-file config/global_localizer.yaml -p map_path:=MAP)
+# (ros2 run radar_lidar_loc global_localizer --ros-args --params-file config/global_localizer.yaml -p map_dir:=MAP)
 global_localizer:
   ros__parameters:
-    map_path: ""                  # map store directory (required)
+    map_dir: ""                  # map store directory (required)
     weights: ""                   # place-recognition weights; "" = shipped radar_lidar_loc/nn/weights/place_recognition.pt
     radar.layout: oxford          # oxford | azimuth_rows | mulran
     radar.azimuths: 400

@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="folder for the run folders")
     parser.add_argument("--world", default="urban", help="simulated world preset")
     parser.add_argument("--seed", type=int, default=1001, help="world seed (1000+ are never used in training)")
-    parser.add_argument("--length-m", type=float, default=600.0, help="length of each simulated drive (m)")
+    parser.add_argument("--length-m", type=float, default=500.0, help="length of each simulated drive (m)")
     parser.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
     parser.add_argument("--cache-dir", type=Path, default=DEFAULT_CACHE, help="where simulated data and maps are kept")
     parser.add_argument("--no-offline-eval", action="store_true", help="skip `rll eval tracking` on the same data")

@@ -78,24 +78,30 @@ class ThrottledLog:
         self._last: dict[str, float] = {}
         self._suppressed: dict[str, int] = {}
 
-    def _emit(self, level: str, key: str, message: str) -> None:
+    def _emit(self, level: str, key: str, message: str) -> str | None:
+        """The text to log now, or None while this key is throttled."""
         now = time.monotonic()
+        key = f"{level}:{key}"
         if now - self._last.get(key, -math.inf) < self._period:
             self._suppressed[key] = self._suppressed.get(key, 0) + 1
-            return
+            return None
         n = self._suppressed.pop(key, 0)
         suffix = f" ({n} similar suppressed)" if n else ""
         self._last[key] = now
-        getattr(self._node.get_logger(), level)(message + suffix)
+        return message + suffix
 
+    # One logger call site per level: rclpy refuses to change a call site's severity.
     def info(self, key: str, message: str) -> None:
-        self._emit("info", key, message)
+        if (text := self._emit("info", key, message)) is not None:
+            self._node.get_logger().info(text)
 
     def warn(self, key: str, message: str) -> None:
-        self._emit("warning", key, message)
+        if (text := self._emit("warning", key, message)) is not None:
+            self._node.get_logger().warning(text)
 
     def error(self, key: str, message: str) -> None:
-        self._emit("error", key, message)
+        if (text := self._emit("error", key, message)) is not None:
+            self._node.get_logger().error(text)
 
 
 # ---------------------------------------------------------------------------------------- diagnostics

@@ -44,12 +44,12 @@ from radar_lidar_loc.ros.common import (
 class GlobalLocalizerNodeConfig:
     """Parameters of the global_localizer node (config/global_localizer.yaml).
 
-    map_path: map store directory (required). weights: place-recognition weights file ('' = the
+    map_dir: map store directory (required). weights: place-recognition weights file ('' = the
     shipped ones). base_to_radar_*: pose of the radar in base_link (m, rad). retry_until_confident:
     after an unconfident answer, try again on each following scan until one is confident.
     """
 
-    map_path: str = ""
+    map_dir: str = ""
     weights: str = ""
     radar: RadarInputConfig = field(default_factory=RadarInputConfig)
     base_to_radar_x: float = 0.0
@@ -59,9 +59,9 @@ class GlobalLocalizerNodeConfig:
     localizer: GlobalLocalizerConfig = field(default_factory=GlobalLocalizerConfig)
 
     def __post_init__(self) -> None:
-        if not self.map_path:
-            raise BadInputError("parameter 'map_path' is empty: pass the map store directory "
-                                "(--ros-args -p map_path:=/path/to/MAP)")
+        if not self.map_dir:
+            raise BadInputError("parameter 'map_dir' is empty: pass the map store directory "
+                                "(--ros-args -p map_dir:=/path/to/MAP)")
         for name in ("base_to_radar_x", "base_to_radar_y", "base_to_radar_yaw"):
             if not math.isfinite(getattr(self, name)):
                 raise BadInputError(f"parameter '{name}' must be finite")
@@ -83,7 +83,7 @@ class GlobalLocalizerNode:
         t0 = time.perf_counter()
         # Weights first: a bad weights file is reported even when the map is also wrong.
         load_weights(self.cfg.weights or SHIPPED_WEIGHTS)
-        store = MapStore(self.cfg.map_path)
+        store = MapStore(self.cfg.map_dir)
         self.localizer = GlobalLocalizer(store, self.cfg.weights or None, self.cfg.localizer)
         self.log = ThrottledLog(self.node, 5.0)
         self.diag = DiagnosticsReporter(self.node, "global localization")
@@ -99,7 +99,7 @@ class GlobalLocalizerNode:
         self._latest: tuple[int, PolarScan] | None = None
         self._pending = True  # localize on the first scan
         self.node.get_logger().info(
-            f"global_localizer: {len(self.localizer)} keyframes from {self.cfg.map_path}, weights "
+            f"global_localizer: {len(self.localizer)} keyframes from {self.cfg.map_dir}, weights "
             f"{self.localizer.model.path.name} ({self.localizer.model.hash}), ready in "
             f"{time.perf_counter() - t0:.1f} s; waiting for /radar/polar")
 

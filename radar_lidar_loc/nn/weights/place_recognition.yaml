@@ -1,9 +1,9 @@
-command: rll train place-recognition --out /tmp/pr_train/place_recognition.pt --seeds
-  1-2 --routes-per-world 2 --epochs 8 --cache /tmp/rll_pr_cache --force
-git_commit: f04fa879854e050de72fe476fef15378f35213e7
-created: 2026-12-13T03:49:07+0000
-training_seconds: 720.5
-sample_seconds: 101.7
+command: rll train place-recognition --out /tmp/pr_train3/place_recognition.pt --seeds
+  1-2 --routes-per-world 2 --epochs 12 --cache /tmp/rll_pr_cache --force
+git_commit: aa9b558627dbe86bb6bfd3a8869249feaddb5f1a
+created: 2026-12-13T04:01:20+0000
+training_seconds: 396.7
+sample_seconds: 33.0
 train_worlds:
 - preset: urban
   seed: 1
@@ -36,12 +36,13 @@ config:
   val_seed: 900
   routes_per_world: 2
   val_routes_per_world: 1
-  epochs: 8
+  epochs: 12
   batch_places: 16
   routes_per_batch: 2
   lr: 0.002
   lr_decay: 0.88
   margin: 0.5
+  hard_negative_fraction: 1.0
   seed: 0
   workers: 2
   samples:
@@ -66,60 +67,88 @@ config:
     radar_range_bins: 1900
 epochs:
 - epoch: 1
-  loss: 0.41258
+  loss: 0.37468
   val_recall_at_1:
-    R2L: 49.46
+    R2L: 37.63
     L2L: 100.0
-    R2R: 89.25
-  seconds: 179.4
+    R2R: 82.8
+  seconds: 31.3
 - epoch: 2
-  loss: 0.37646
-  val_recall_at_1:
-    R2L: 45.16
-    L2L: 100.0
-    R2R: 89.25
-  seconds: 139.5
-- epoch: 3
-  loss: 0.35901
+  loss: 0.33332
   val_recall_at_1:
     R2L: 39.78
     L2L: 100.0
     R2R: 92.47
-  seconds: 110.5
-- epoch: 4
-  loss: 0.34746
+  seconds: 28.0
+- epoch: 3
+  loss: 0.31615
   val_recall_at_1:
-    R2L: 44.09
-    L2L: 100.0
-    R2R: 90.32
-  seconds: 42.5
-- epoch: 5
-  loss: 0.33531
-  val_recall_at_1:
-    R2L: 41.94
+    R2L: 45.16
     L2L: 100.0
     R2R: 87.1
-  seconds: 32.7
-- epoch: 6
-  loss: 0.32717
-  val_recall_at_1:
-    R2L: 39.78
-    L2L: 100.0
-    R2R: 89.25
-  seconds: 32.5
-- epoch: 7
-  loss: 0.31426
-  val_recall_at_1:
-    R2L: 49.46
-    L2L: 100.0
-    R2R: 88.17
-  seconds: 35.3
-- epoch: 8
-  loss: 0.32218
+  seconds: 27.3
+- epoch: 4
+  loss: 0.30082
   val_recall_at_1:
     R2L: 45.16
     L2L: 100.0
     R2R: 89.25
-  seconds: 40.9
+  seconds: 26.2
+- epoch: 5
+  loss: 0.29585
+  val_recall_at_1:
+    R2L: 47.31
+    L2L: 100.0
+    R2R: 89.25
+  seconds: 33.8
+- epoch: 6
+  loss: 0.29114
+  val_recall_at_1:
+    R2L: 48.39
+    L2L: 100.0
+    R2R: 91.4
+  seconds: 29.7
+- epoch: 7
+  loss: 0.27458
+  val_recall_at_1:
+    R2L: 52.69
+    L2L: 100.0
+    R2R: 84.95
+  seconds: 28.7
+- epoch: 8
+  loss: 0.27449
+  val_recall_at_1:
+    R2L: 48.39
+    L2L: 100.0
+    R2R: 89.25
+  seconds: 33.1
+- epoch: 9
+  loss: 0.26462
+  val_recall_at_1:
+    R2L: 50.54
+    L2L: 100.0
+    R2R: 91.4
+  seconds: 28.9
+- epoch: 10
+  loss: 0.26132
+  val_recall_at_1:
+    R2L: 56.99
+    L2L: 100.0
+    R2R: 89.25
+  seconds: 30.0
+- epoch: 11
+  loss: 0.25431
+  val_recall_at_1:
+    R2L: 55.91
+    L2L: 100.0
+    R2R: 88.17
+  seconds: 28.8
+- epoch: 12
+  loss: 0.24988
+  val_recall_at_1:
+    R2L: 59.14
+    L2L: 100.0
+    R2R: 89.25
+  seconds: 36.2
 torch_threads: 1
-weights_sha256_16: 86d94398660387c2
+weights_sha256_16: 6c890f5f7dfe673f
