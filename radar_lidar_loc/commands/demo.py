@@ -125,7 +125,7 @@ def info_duration_s(session_dir: Path) -> float:
     return float((stamps[-1] - stamps[0]) * 1e-9) if len(stamps) > 1 else 0.0
 
 
-def _score_live(csv_path: Path, query: Path, run_dir: Path) -> dict:
+def _score_live(csv_path: Path, query: Path, run_dir: Path, title: str) -> dict:
     import numpy as np
 
     from radar_lidar_loc.datasets.session import Session
@@ -156,7 +156,7 @@ def _score_live(csv_path: Path, query: Path, run_dir: Path) -> dict:
     plot_errors_over_time(run_dir / "errors.png", {"shared_embedding (live nodes)": (t_s, *e_live),
                                                     "odometry_only": (t_s, *e_odo)})
     plot_trajectories(run_dir / "trajectory.png", interpolate_poses(gt_t, gt_p, stamps),
-                      {"shared_embedding (live nodes)": est, "odometry_only": odo}, title=query.parent.name)
+                      {"shared_embedding (live nodes)": est, "odometry_only": odo}, title=title)
     return {"frames_in_session": n_frames, "shared_embedding": live, "odometry_only": base}
 
 
@@ -175,19 +175,24 @@ def _print_table(summary: dict) -> None:
     print()
 
 
+def _sigterm_as_interrupt(signum, frame) -> None:
+    """SIGTERM behaves like Ctrl-C, so every started process is stopped on the way out."""
+    raise KeyboardInterrupt
+
+
 def run(args: argparse.Namespace) -> int:
     from radar_lidar_loc.cli import main as rll
 
     if args.rate <= 0:
         raise BadInputError(f"--rate must be positive, got {args.rate}")
-    # SIGTERM behaves like Ctrl-C, so every started process is stopped on the way out.
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     t_start = time.monotonic()
     _map_session, query, map_dir = _cached_data(args)
     run_dir = _run_folder(args.out)
     csv_path, live_s = _live_run(query, map_dir, run_dir, args.rate)
+    title = f"{args.world} town, seed {args.seed}: query drive"
     summary: dict = {"world": args.world, "seed": args.seed, "length_m": args.length_m, "rate": args.rate,
-                     "map": str(map_dir), "query": str(query), "live": _score_live(csv_path, query, run_dir),
+                     "map": str(map_dir), "query": str(query), "live": _score_live(csv_path, query, run_dir, title),
                      "live_run_s": round(live_s, 1)}
     if not args.no_offline_eval:
         print("[demo] the same data offline: rll eval tracking")
