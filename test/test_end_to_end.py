@@ -3,8 +3,10 @@
 import json
 import math
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +33,8 @@ def test_demo_path_on_a_short_drive(tmp_path, ros_env):
     for name in ("estimate.tum", "ground_truth.tum", "trajectory.png", "errors.png"):
         assert (run_dir / name).is_file(), name
     # Every process the demo started is gone.
-    leftover = subprocess.run(["pgrep", "-f", str(run_dir)], capture_output=True, text=True)
+    # (every node's command line names a path under tmp_path: the map, the session or the run folder)
+    leftover = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
     assert leftover.stdout.strip() == "", leftover.stdout
 
     # evo scores our TUM files to the same translation RMSE.
@@ -48,3 +51,21 @@ def test_demo_path_on_a_short_drive(tmp_path, ros_env):
     t_est, _ = read_tum(run_dir / "estimate.tum")
     t_gt, _ = read_tum(run_dir / "ground_truth.tum")
     assert np.array_equal(t_est, t_gt)
+
+    # Ctrl-C in the middle of a second run (cached data): the demo stops every node it started.
+    demo = subprocess.Popen([sys.executable, "-m", "radar_lidar_loc.cli", "demo", "--out", str(out), "--cache-dir",
+                             str(cache), "--length-m", "250", "--seed", "1002", "--no-offline-eval"],
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    seen = ""
+    deadline = time.monotonic() + 300
+    while "replaying" not in seen and time.monotonic() < deadline and demo.poll() is None:
+        seen += demo.stdout.readline()
+    assert "replaying" in seen, seen
+    second = (out / "latest").resolve()
+    assert second != run_dir
+    time.sleep(3)
+    demo.send_signal(signal.SIGINT)
+    demo.communicate(timeout=60)
+    assert demo.returncode != 0
+    leftover = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
+    assert leftover.stdout.strip() == "", leftover.stdout
