@@ -5,11 +5,21 @@ Subscribes
   layout from `radar.layout`, sensor-data QoS. Every message is decoded by the offline code
   (`radar.decode_image` / `decode_png`); a bad one is rejected with one throttled log line naming
   the field and value, counted in `/diagnostics`, and the node keeps running.
-- `/odom` (`nav_msgs/Odometry`, optional): wheel odometry, interpolated at each scan's stamp.
+- `/odom` (`nav_msgs/Odometry`, optional): wheel odometry, interpolated at each scan's stamp
+  (deep best-effort queue, so nothing is dropped while a scan is being tracked). While odometry is
+  flowing, a scan waits until the first `/odom` message at or after its stamp has arrived (at most
+  `odom_wait_s` of wall time; a newer scan also ends the wait): the `Localizer` then gets the
+  same interpolated odometry as `rll eval tracking` gets from the session reader, never a
+  constant-velocity extrapolation from the two newest messages (which was off by up to ~11 deg
+  in turns when the radar callback ran before the queued odometry callbacks).
 - `/initialpose` (`PoseWithCovarianceStamped`): frame must be `map`, values finite, covariance
   positive definite (an all-zero covariance means "use localizer.initial_std_*"); else rejected.
 - `/global_localization/pose` (`PoseWithCovarianceStamped`, transient_local): the global
-  localizer's answer; used to start and, while lost, to relocalize.
+  localizer's answer for the scan of its stamp; carried to the current scan by odometry, used
+  to start and, while lost, to relocalize (the `Localizer` verifies it with the tracking matcher
+  before accepting it). A scan that found no initial pose is kept, and tracked again as soon as
+  the global pose for it arrives (so the first scan gets a pose, as offline). While lost, the node
+  calls `global_localizer_service` every `localizer.relocalize_every` scans.
 - `/map/local` (`nav_msgs/OccupancyGrid`, transient_local): the map around the vehicle (or
   `map_dir` to read a map store directly).
 Publishes `/radar_pose` (`PoseWithCovarianceStamped`, frame `map`, reliable), `/radar_odom`
@@ -35,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import OccupancyGrid, Odometry
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image
 from std_srvs.srv import Trigger
 
@@ -59,6 +70,11 @@ from radar_lidar_loc.ros.common import (
 from radar_lidar_loc.tracking.localizer import STATUS_LOST, Localizer, LocalizerConfig
 from radar_lidar_loc.tracking.occupancy_window import OccupancyGridMap
 
+# Deep best-effort queue (matches reliable and best-effort publishers): ~5 s of 20 Hz odometry, so
+# no message is dropped while a scan is being tracked.
+ODOM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+ODOM_MAX_GAP_NS = 500_000_000  # odometry further than this from a scan's stamp is not used
+
 
 @dataclass
 class TrackerNodeConfig:
@@ -74,8 +90,11 @@ class TrackerNodeConfig:
     publish_tf: bool = False
     global_pose_max_age_s: float = 2.0
     global_localizer_service: str = "/global_localizer/relocalize"
+    odom_wait_s: float = 0.3
 
     def __post_init__(self) -> None:
+        if self.odom_wait_s <= 0:
+            raise BadInputError(f"parameter 'odom_wait_s' must be > 0, got {self.odom_wait_s}")
         if self.time_jump_threshold_s <= 0:
             raise BadInputError(f"parameter 'time_jump_threshold_s' must be > 0, got {self.time_jump_threshold_s}")
         if self.global_pose_max_age_s <= 0:
@@ -88,14 +107,17 @@ class TopicGlobalLocalizer:
     """The `Localizer`'s global localizer, fed by `/global_localization/pose` messages.
 
     `localize` hands out the newest pose not used before, if it is no older than `max_age_s`
-    relative to the scan (the global localizer node answers a scan we also see).
+    relative to the scan (the global localizer node answers a scan we also see). The pose is of
+    base_link at the global pose's stamp; `odom_at(stamp_ns) -> Pose2 | None` (odometry) carries
+    it to the scan's stamp when both are known.
     """
 
-    def __init__(self, max_age_s: float) -> None:
+    def __init__(self, max_age_s: float, odom_at=None) -> None:
         self.max_age_ns = int(max_age_s * 1e9)
         self.latest: tuple[int, Pose2, np.ndarray] | None = None
         self.used_stamp: int | None = None
         self.scan_stamp_ns = 0
+        self.odom_at = odom_at
 
     def offer(self, stamp_ns: int, pose: Pose2, cov: np.ndarray) -> None:
         self.latest = (stamp_ns, pose, cov)
@@ -111,6 +133,10 @@ class TopicGlobalLocalizer:
         if abs(self.scan_stamp_ns - stamp) > self.max_age_ns:
             return GlobalPose(pose, cov, math.inf, False, "the latest global pose is too old")
         self.used_stamp = stamp
+        if self.odom_at is not None and stamp != self.scan_stamp_ns:
+            o_g, o_s = self.odom_at(stamp), self.odom_at(self.scan_stamp_ns)
+            if o_g is not None and o_s is not None:
+                pose = pose @ (o_g.inverse() @ o_s)
         return GlobalPose(pose, cov, 0.0, True, "from /global_localization/pose")
 
 
@@ -131,7 +157,7 @@ class TrackerNode:
         self.diag.status(DiagnosticsReporter.WARN, "waiting for radar scans")
         self._last_stamp_ns: int | None = None
         self.base_to_radar = Pose2(self.cfg.base_to_radar_x, self.cfg.base_to_radar_y, self.cfg.base_to_radar_yaw)
-        self.global_source = TopicGlobalLocalizer(self.cfg.global_pose_max_age_s)
+        self.global_source = TopicGlobalLocalizer(self.cfg.global_pose_max_age_s, self._odom_at)
         map_source = None
         if self.cfg.map_dir:
             from radar_lidar_loc.mapping.store import MapStore
@@ -139,19 +165,28 @@ class TrackerNode:
             map_source = MapStore(self.cfg.map_dir)
         self.localizer = Localizer(map_source, self.cfg.localizer, self.global_source, base_to_radar=self.base_to_radar)
         self._odom: deque[tuple[int, Pose2]] = deque(maxlen=400)
-        self._last_odom_pose: Pose2 | None = None
+        # A scan waiting for the odometry that brackets its stamp: (stamp, scan, header stamp, wall s).
+        self._pending: tuple[int, PolarScan, object, float] | None = None
+        # The last scan that found no initial pose, tracked again when its global pose arrives.
+        self._awaiting_pose: tuple[int, PolarScan, object] | None = None
+        self._reloc_future = None
+        self._scans_since_reloc_call = 0
         self._tf = self._make_tf_broadcaster() if self.cfg.publish_tf else None
         self.pose_pub = self.node.create_publisher(PoseWithCovarianceStamped, "/radar_pose", reliable_qos(10))
         self.odom_pub = self.node.create_publisher(Odometry, "/radar_odom", reliable_qos(10))
         self.node.create_subscription(Image, "/radar/polar", self._on_image, sensor_qos())
         self.node.create_subscription(CompressedImage, "/radar/polar/compressed", self._on_compressed, sensor_qos())
-        self.node.create_subscription(Odometry, "/odom", self._on_odom, sensor_qos())
+        self.node.create_subscription(Odometry, "/odom", self._on_odom, ODOM_QOS)
         self.node.create_subscription(PoseWithCovarianceStamped, "/initialpose", self._on_initialpose, reliable_qos(5))
         self.node.create_subscription(PoseWithCovarianceStamped, "/global_localization/pose", self._on_global,
                                       latched_qos())
         self.node.create_subscription(OccupancyGrid, "/map/local", self._on_map, latched_qos())
         self.node.create_service(Trigger, "~/relocalize", self._on_relocalize)
         self._gl_client = self.node.create_client(Trigger, self.cfg.global_localizer_service)
+        from rclpy.clock import Clock, ClockType
+
+        # Wall clock: the wait for odometry must end even when /clock stops.
+        self.node.create_timer(0.05, self._on_wait_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.node.get_logger().info(
             f"tracker: method {self.cfg.localizer.method}, listening on /radar/polar (layout {self.cfg.radar.layout}); "
             + ("map from " + self.cfg.map_dir if self.cfg.map_dir else "waiting for a map on /map/local")
@@ -201,6 +236,25 @@ class TrackerNode:
         if self._odom and stamp < self._odom[-1][0]:
             self._odom.clear()  # time jump: old odometry is of no use
         self._odom.append((stamp, Pose2(p.x, p.y, quaternion_to_yaw(o.x, o.y, o.z, o.w))))
+        if self._pending is not None and stamp >= self._pending[0]:
+            self._flush_pending()  # the scan's stamp is bracketed now: interpolate, as offline
+
+    def _odom_due(self, stamp_ns: int) -> bool:
+        """True when odometry is flowing but has not reached `stamp_ns` yet (it will shortly)."""
+        if not self._odom:
+            return False
+        last = self._odom[-1][0]
+        return last < stamp_ns <= last + ODOM_MAX_GAP_NS
+
+    def _on_wait_timer(self) -> None:
+        if self._pending is not None and time.monotonic() - self._pending[3] > self.cfg.odom_wait_s:
+            self.diag.count("odom_wait_timeouts")
+            self._flush_pending()
+
+    def _flush_pending(self) -> None:
+        stamp_ns, scan, stamp_msg, _ = self._pending
+        self._pending = None
+        self._track(stamp_ns, scan, stamp_msg)
 
     def _odom_at(self, stamp_ns: int) -> Pose2 | None:
         """Odometry pose at a scan stamp: interpolated, or extrapolated at constant velocity from
@@ -210,16 +264,19 @@ class TrackerNode:
             return None
         (s0, p0), (s1, p1) = self._odom[-2], self._odom[-1]
         if stamp_ns > s1:
-            if stamp_ns - s1 > 5e8 or s1 <= s0:
+            if stamp_ns - s1 > ODOM_MAX_GAP_NS or s1 <= s0:
                 return None
+            self.diag.count("odom_extrapolated")
             step = p0.inverse() @ p1
             f = (stamp_ns - s1) / (s1 - s0)
             return p1 @ Pose2(step.x * f, step.y * f, step.yaw * f)
-        stamps = np.array([s for s, _ in self._odom], dtype=np.float64)
-        if stamp_ns < stamps[0] - 5e8:
+        first = self._odom[0][0]
+        if stamp_ns < first - ODOM_MAX_GAP_NS:
             return None
+        # Relative times, as the session reader: float64 cannot hold UNIX nanoseconds exactly.
+        rel = np.array([s - first for s, _ in self._odom], dtype=np.float64)
         poses = np.array([p.as_array() for _, p in self._odom])
-        return Pose2.from_array(interpolate_poses(stamps, poses, np.array([float(stamp_ns)]))[0])
+        return Pose2.from_array(interpolate_poses(rel, poses, np.array([float(stamp_ns - first)]))[0])
 
     def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
         try:
@@ -241,7 +298,12 @@ class TrackerNode:
         except BadInputError as exc:
             self.log.warn("global", f"rejected /global_localization/pose: {exc}")
             return
-        self.global_source.offer(stamp_to_ns(msg.header.stamp), pose, cov)
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        self.global_source.offer(stamp_ns, pose, cov)
+        waiting = self._awaiting_pose
+        if waiting is not None and not self.localizer.initialized and waiting[0] == stamp_ns:
+            self._awaiting_pose = None
+            self._track(*waiting)  # the answer for the scan that is still waiting for a pose
 
     def _on_map(self, msg: OccupancyGrid) -> None:
         if self.cfg.map_dir:
@@ -273,10 +335,19 @@ class TrackerNode:
 
     # ------------------------------------------------------------------ per scan
     def on_scan(self, stamp_ns: int, scan: PolarScan, stamp_msg) -> None:
+        """A decoded scan: track it now, or once the odometry after its stamp has arrived."""
         if self.localizer.map_store is None:
             self.diag.status(DiagnosticsReporter.WARN, "waiting for a map on /map/local")
             self.log.warn("wait-map", "tracker: scan received, still waiting for a map on /map/local")
             return
+        if self._pending is not None:
+            self._flush_pending()  # a newer scan is here: the older one waits no longer
+        if self._odom_due(stamp_ns):
+            self._pending = (stamp_ns, scan, stamp_msg, time.monotonic())
+            return
+        self._track(stamp_ns, scan, stamp_msg)
+
+    def _track(self, stamp_ns: int, scan: PolarScan, stamp_msg) -> None:
         self.global_source.scan_stamp_ns = stamp_ns
         odom = self._odom_at(stamp_ns)
         try:
@@ -286,15 +357,33 @@ class TrackerNode:
             self.log.warn(re.sub(r"[-0-9.]+", "#", str(exc)), f"tracking failed on this scan: {exc}")
             return
         if res is None:
+            self._awaiting_pose = (stamp_ns, scan, stamp_msg)
             self.diag.status(DiagnosticsReporter.WARN, "waiting for an initial pose (/initialpose or global localization)")
             self.log.warn("wait-pose", "tracker: waiting for an initial pose (/initialpose or /global_localization/pose)")
             return
+        self._awaiting_pose = None
         self.diag.count("scans_tracked")
+        if res.status == STATUS_LOST:
+            self._ask_global_localizer()
         self.pose_pub.publish(pose_to_msg(res.pose, res.covariance, stamp_msg, "map"))
         self.odom_pub.publish(self._odometry_msg(res, stamp_msg))
         if self._tf is not None and odom is not None:
             self._publish_tf(res.pose @ odom.inverse(), stamp_msg)
         self._report(res)
+
+    def _ask_global_localizer(self) -> None:
+        """While lost: ask the global localizer node for a pose every `relocalize_every` scans."""
+        self._scans_since_reloc_call += 1
+        busy = self._reloc_future is not None and not self._reloc_future.done()
+        if busy or self._scans_since_reloc_call < self.cfg.localizer.relocalize_every:
+            return
+        if not self._gl_client.service_is_ready():
+            self.log.warn("reloc-service", f"lost, and {self.cfg.global_localizer_service} is not available: "
+                                           "publish /initialpose or start the global_localizer node")
+            return
+        self._scans_since_reloc_call = 0
+        self._reloc_future = self._gl_client.call_async(Trigger.Request())
+        self.diag.count("relocalization_requests")
 
     def _odometry_msg(self, res, stamp_msg) -> Odometry:
         from radar_lidar_loc.geometry import cov3_to_ros6x6
@@ -373,6 +462,8 @@ class TrackerNode:
     def reset(self) -> None:
         self._last_stamp_ns = None
         self._odom.clear()
+        self._pending = None
+        self._awaiting_pose = None
         self.localizer.reset()
 
 
