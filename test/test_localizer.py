@@ -64,28 +64,95 @@ def test_tracks_synthetic_drive_better_than_odometry(world):
     assert (truth[0] @ dr[-1]).distance(truth[-1]) > 5 * max(errs[5:])
 
 
-@pytest.mark.slow
-def test_kidnap_triggers_relocalization_and_recovery(world):
-    rng = np.random.default_rng(1)
+KIDNAP_AT = 15
+
+
+def kidnap_drive(seed: int):
+    """40 scans; from scan 15 on the vehicle is carried 60 m further along (the radar sees another
+    place) and odometry knows nothing of it. Returns (true poses, odometry, rng)."""
+    rng = np.random.default_rng(seed)
     truth = drive(40, Pose2(150.0, 290.0, 0.0))
     odom = noisy_odometry(truth, rng)
-    # From scan 15 on the vehicle is carried 60 m further along (the radar sees another place);
-    # odometry knows nothing of it.
-    kidnapped = truth[:15] + [p @ Pose2(60.0, 0.0, 0.0) for p in truth[15:]]
-    keyframes = drive(24, Pose2(150.0, 290.0, 0.0), step=6.0)
-    gl = KeyframeGlobalLocalizer(world, keyframes)
-    loc = make_localizer(world, gl, lost_after_failures=3, relocalize_every=1)
-    results = [loc.process(i * 250_000_000, radar_scan(world, kidnapped[i] @ E, i * 250_000, rng), odom[i])
-               for i in range(len(truth))]
-    assert results[0] is not None and results[0].relocalized is False or results[0].relocalizations == 0
+    kidnapped = truth[:KIDNAP_AT] + [p @ Pose2(60.0, 0.0, 0.0) for p in truth[KIDNAP_AT:]]
+    return kidnapped, odom, rng
+
+
+def run_drive(loc, world, truth, odom, rng):
+    return [loc.process(i * 250_000_000, radar_scan(world, truth[i] @ E, i * 250_000, rng), odom[i])
+            for i in range(len(truth))]
+
+
+@pytest.mark.slow
+def test_kidnap_triggers_relocalization_and_recovery(world):
+    kidnapped, odom, rng = kidnap_drive(1)
+    gl = KeyframeGlobalLocalizer(world, drive(24, Pose2(150.0, 290.0, 0.0), step=6.0))
+    loc = make_localizer(world, gl, relocalize_every=1)  # default loss criteria
+    results = run_drive(loc, world, kidnapped, odom, rng)
+    assert results[0] is not None and results[0].relocalizations == 0  # the initial pose is no relocalization
     errs = [r.pose.distance(k) for r, k in zip(results, kidnapped, strict=True)]
-    assert errs[5] < 0.5 and errs[14] < 0.5  # tracking before the kidnap
-    assert errs[15] > 50.0  # the kidnap: the estimate is still at the old place
+    assert max(errs[3:KIDNAP_AT]) < 0.3  # tracking before the kidnap
+    assert errs[KIDNAP_AT - 1] < 0.3
+    # Detected and relocalized within 3 scans of the jump (the loss is declared and the verified
+    # global pose taken in the same scan when the matches fail at once).
     relocs = [i for i, r in enumerate(results) if r.relocalized and i > 0]
-    assert relocs and 15 < relocs[0] <= 15 + 3 + 2  # after `lost_after_failures` failed matches
-    assert loc.relocalizations >= 1 and gl.calls >= 2
-    assert results[-1].status == "tracking"
-    assert max(errs[relocs[0] + 2:]) < 1.0
+    assert relocs and KIDNAP_AT <= relocs[0] <= KIDNAP_AT + 2, relocs
+    assert all(r.status == "tracking" for r in results[:KIDNAP_AT])  # no false loss before it
+    assert loc.relocalizations == 1 and gl.calls >= 2
+    # Accurate right after the recovery and from then on; no loss left unrecovered.
+    assert errs[relocs[0]] < 0.3
+    assert max(errs[relocs[0]:]) < 1.0
+    assert all(r.status == "tracking" for r in results[relocs[0]:])
+    assert abs(math.degrees(results[-1].pose.yaw - kidnapped[-1].yaw)) < 1.0
+
+
+class WrongPlaceGlobalLocalizer:
+    """A place recognizer that is confidently wrong: it answers the true pose (from an honest
+    `KeyframeGlobalLocalizer`) moved 30 m along the street, with a tight covariance; with
+    `true_as_candidate` the honest answer is among its ranked candidates (second)."""
+
+    def __init__(self, honest: KeyframeGlobalLocalizer, true_as_candidate: bool) -> None:
+        self.honest = honest
+        self.true_as_candidate = true_as_candidate
+        self.wrong_answers: list[Pose2] = []
+
+    def localize(self, scan, base_to_radar=Pose2()):
+        from radar_lidar_loc.place_recognition.localizer import GlobalPose
+
+        gp = self.honest.localize(scan, base_to_radar)
+        wrong = gp.pose @ Pose2(30.0, 0.0, 0.0)
+        self.wrong_answers.append(wrong)
+        cands = ((0, 0.1, wrong), (1, 0.2, gp.pose)) if self.true_as_candidate else ((0, 0.1, wrong),)
+        return GlobalPose(wrong, np.diag([0.5, 0.5, 0.001]), 0.1, True, "confidently wrong", cands)
+
+
+@pytest.mark.slow
+def test_confident_but_wrong_global_pose_is_refused(world):
+    kidnapped, odom, rng = kidnap_drive(3)
+    honest = KeyframeGlobalLocalizer(world, drive(24, Pose2(150.0, 290.0, 0.0), step=6.0))
+    gl = WrongPlaceGlobalLocalizer(honest, true_as_candidate=False)
+    loc = make_localizer(world, gl, relocalize_every=1)
+    loc.set_initial_pose(kidnapped[0], np.diag([0.25, 0.25, math.radians(1.0) ** 2]))
+    results = run_drive(loc, world, kidnapped[:KIDNAP_AT + 6], odom, rng)
+    assert gl.wrong_answers, "the global localizer was never asked"
+    assert loc.relocalizations == 0  # every (wrong) answer was refused by the matcher
+    assert "no hypothesis verified" in loc.last_verification
+    assert results[-1].status == "lost"  # and the loss stays reported, not hidden
+    for r in results:  # the estimate never jumped to a wrong answer
+        assert min(r.pose.distance(w) for w in gl.wrong_answers) > 10.0
+
+
+@pytest.mark.slow
+def test_relocalization_uses_the_verified_candidate(world):
+    kidnapped, odom, rng = kidnap_drive(4)
+    honest = KeyframeGlobalLocalizer(world, drive(24, Pose2(150.0, 290.0, 0.0), step=6.0))
+    gl = WrongPlaceGlobalLocalizer(honest, true_as_candidate=True)
+    loc = make_localizer(world, gl, relocalize_every=1)
+    loc.set_initial_pose(kidnapped[0], np.diag([0.25, 0.25, math.radians(1.0) ** 2]))
+    results = run_drive(loc, world, kidnapped[:KIDNAP_AT + 6], odom, rng)
+    relocs = [i for i, r in enumerate(results) if r.relocalized]
+    assert relocs and relocs[0] <= KIDNAP_AT + 2
+    assert results[relocs[0]].pose.distance(kidnapped[relocs[0]]) < 0.3  # the right place, not the best-ranked
+    assert results[-1].status == "tracking" and results[-1].pose.distance(kidnapped[len(results) - 1]) < 0.5
 
 
 def test_bad_initial_pose_rejected(world):

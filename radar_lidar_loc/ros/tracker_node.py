@@ -420,6 +420,10 @@ class TrackerNode:
         d.set("lost_scans", res.lost_scans)
         d.set("relocalizations", res.relocalizations)
         d.set("failed_matches_in_row", res.failures_in_row)
+        d.set("confidence_baseline", round(res.confidence_baseline, 4))
+        d.set("loss_reason", res.loss_reason)
+        if res.relocalized or res.status == STATUS_LOST:
+            d.set("last_verification", self.localizer.last_verification)
         if res.match is not None:
             d.set("match_confidence", round(res.match.confidence, 4))
             d.set("match_distance", round(res.match.min_distance, 6))

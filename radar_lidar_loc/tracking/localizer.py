@@ -13,20 +13,36 @@ Per scan (`process`):
    without odometry, with the constant-velocity model (velocity estimated from the track).
 3. Fetch and embed a map window when the prediction leaves the current one.
 4. Match (motion-compensated BEV), gate, update.
-5. Loss of track: `lost_after_failures` failed matches in a row (gated out, unconfident or at the
-   search edge) or a position standard deviation above `lost_position_std_m` -> lost. While lost,
-   global localization is tried every `relocalize_every` scans; a confident answer re-initialises
-   the filter (a relocalization) and tracking resumes. `lost_after_failures` accepted matches in a
-   row while lost also end the loss (the track recovered by itself).
+5. Loss of track. A match fails when it is gated out, at the search edge, below `min_confidence`
+   or *weak*: its confidence is below `weak_ratio` x the running baseline (median confidence of
+   the last `baseline_scans` good matches while tracking). A weak match is not used (after a
+   kidnap the matcher still finds a plausible offset at the wrong place, with a flatter
+   posterior: on a simulated urban drive the confidence fell from ~0.9 to 0.2-0.45 at once, while
+   the gate kept passing for ~30 scans). Lost after `lost_after_failures` failures in a row, when
+   the mean NIS (squared Mahalanobis innovation) of the last `nis_window` updates exceeds its
+   chi-square bound at `nis_probability`, or when the position standard deviation exceeds
+   `lost_position_std_m`.
+6. Relocalization while lost, every `relocalize_every` scans: the global localizer's answer and its
+   top candidates (`GlobalPose.candidates`, up to `verify_candidates` places) are each verified
+   with the tracking matcher (map window at the candidate, match the scan, once more from the
+   matched pose if the first landed at the search edge). A candidate passes with a match not at
+   the edge, confidence >= `verify_ratio` x baseline (or `verify_min_confidence` before there is
+   a baseline). The best passing candidate re-initialises the filter at the *matched* pose with
+   the match covariance, unless another passing candidate more than `verify_separation_m` away
+   makes the answer ambiguous; a confident but wrong global pose is thus refused. The initial
+   pose from global localization goes through the same verification. `recover_after` good
+   matches in a row while lost also end the loss (the track recovered by itself).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import chi2
 
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2, wrap_angle
@@ -40,6 +56,7 @@ METHODS = ("shared_embedding", "handcrafted", "odometry_only")
 STATUS_WAITING_POSE = "waiting_for_initial_pose"
 STATUS_TRACKING = "tracking"
 STATUS_LOST = "lost"
+MIN_BASELINE = 5  # good matches before the confidence baseline is used
 
 
 @dataclass
@@ -52,7 +69,14 @@ class LocalizerConfig:
     motion_compensation: de-skew each scan with the current velocity before matching.
     min_confidence: matches below this (1 - normalised entropy) are not used.
     lost_after_failures, lost_position_std_m: loss-of-track criteria (see module docstring).
+    weak_ratio, baseline_scans: a match below weak_ratio x the median confidence of the last
+      baseline_scans good matches is weak (not used, counts as a failure).
+    nis_window, nis_probability: lost when the mean NIS of the last nis_window updates exceeds
+      chi2_{3 nis_window}(nis_probability) / nis_window.
+    recover_after: good matches in a row that end a loss without a global fix.
     relocalize_every: while lost, scans between global-localization attempts.
+    verify_candidates, verify_ratio, verify_min_confidence, verify_separation_m: verification of
+      global-localization hypotheses with the tracking matcher (see module docstring).
     initial_std_m, initial_std_deg: covariance given to a pose from /initialpose without one.
     map_supersample, map_threshold: map windows are fetched at resolution / map_supersample and
       max-pooled, then cells above map_threshold become 1: the binary "any map cell under the
@@ -64,9 +88,18 @@ class LocalizerConfig:
     weights: str = ""
     motion_compensation: bool = True
     min_confidence: float = 0.1
-    lost_after_failures: int = 5
+    lost_after_failures: int = 3
     lost_position_std_m: float = 5.0
+    weak_ratio: float = 0.5
+    baseline_scans: int = 30
+    nis_window: int = 5
+    nis_probability: float = 0.999
+    recover_after: int = 5
     relocalize_every: int = 2
+    verify_candidates: int = 3
+    verify_ratio: float = 0.7
+    verify_min_confidence: float = 0.5
+    verify_separation_m: float = 10.0
     initial_std_m: float = 1.0
     initial_std_deg: float = 2.0
     map_supersample: int = 2
@@ -85,6 +118,14 @@ class LocalizerConfig:
             raise BadInputError("parameters 'map_supersample' >= 1 and 'map_threshold' in [0, 1) are needed")
         if self.lost_position_std_m <= 0 or self.initial_std_m <= 0 or self.initial_std_deg <= 0:
             raise BadInputError("parameters 'lost_position_std_m', 'initial_std_m', 'initial_std_deg' must be > 0")
+        for name in ("weak_ratio", "verify_ratio", "verify_min_confidence"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise BadInputError(f"parameter '{name}' must be in [0, 1), got {getattr(self, name)}")
+        if min(self.baseline_scans, self.nis_window, self.recover_after, self.verify_candidates) < 1:
+            raise BadInputError("parameters 'baseline_scans', 'nis_window', 'recover_after', 'verify_candidates' "
+                                "must be >= 1")
+        if not 0.5 < self.nis_probability < 1.0 or self.verify_separation_m <= 0:
+            raise BadInputError("parameters 'nis_probability' in (0.5, 1) and 'verify_separation_m' > 0 are needed")
 
 
 @dataclass
@@ -109,6 +150,8 @@ class TrackResult:
     lost_scans: int
     relocalizations: int
     runtime_ms: float
+    loss_reason: str = ""  # why the track is (or was just declared) lost; "" while tracking
+    confidence_baseline: float = float("nan")  # running median confidence of good matches
 
 
 def _rot3(yaw: float) -> np.ndarray:
@@ -168,7 +211,12 @@ class Localizer:
         self._failures = 0
         self._successes = 0
         self._lost = False
+        self._loss_reason = ""
         self._since_reloc_try = 0
+        self._good_confidences: deque[float] = deque(maxlen=self.cfg.baseline_scans)
+        self._nis: deque[float] = deque(maxlen=self.cfg.nis_window)
+        self._nis_bound = float(chi2.ppf(self.cfg.nis_probability, 3 * self.cfg.nis_window)) / self.cfg.nis_window
+        self.last_verification = ""  # plain-language account of the last hypothesis check
         if self.matcher is not None:
             self.matcher.clear_map()
 
@@ -198,6 +246,8 @@ class Localizer:
         self._failures = 0
         self._successes = 0
         self._lost = False
+        self._loss_reason = ""
+        self._nis.clear()
         self._velocity = np.zeros(3)
         self._last_odom = None
 
@@ -227,17 +277,23 @@ class Localizer:
         self._last_stamp_ns = stamp_ns
 
         match = update = None
-        if self.matcher is not None and self.map_store is not None:
+        if self.matcher is not None and self.map_store is not None and not relocalized:
             match, update = self._match_and_update(scan)
             ok = update is not None and update.accepted
             self._failures = 0 if ok else self._failures + 1
             self._successes = self._successes + 1 if ok else 0
-            if self._lost and self._successes >= self.cfg.lost_after_failures:
+            if update is not None:
+                self._nis.append(update.mahalanobis_sq)
+            if ok and not self._lost:
+                self._good_confidences.append(match.confidence)
+            if self._lost and self._successes >= self.cfg.recover_after:
                 self._lost = False  # matches agree with the track again: recovered without a global fix
-        pos_std = math.sqrt(max(self.ekf.covariance[0, 0], self.ekf.covariance[1, 1]))
-        if self.matcher is not None and (self._failures >= self.cfg.lost_after_failures
-                                         or pos_std > self.cfg.lost_position_std_m):
-            self._lost = True
+                self._loss_reason = ""
+        if self.matcher is not None and not self._lost and not relocalized:
+            reason = self._loss_check()
+            if reason:
+                self._lost, self._loss_reason = True, reason
+                self._since_reloc_try = self.cfg.relocalize_every  # try global localization at once
         if self._lost:
             self.lost_scans += 1
             self._since_reloc_try += 1
@@ -251,7 +307,26 @@ class Localizer:
             self._velocity = 0.5 * self._velocity + 0.5 * np.array([step.x, step.y, step.yaw]) / dt
         return TrackResult(stamp_ns, self.ekf.pose, self.ekf.covariance, STATUS_LOST if self._lost else STATUS_TRACKING,
                            tuple(float(v) for v in self._velocity), match, update, relocalized, self._failures,
-                           self.lost_scans, self.relocalizations, (time.perf_counter() - t0) * 1000.0)
+                           self.lost_scans, self.relocalizations, (time.perf_counter() - t0) * 1000.0,
+                           self._loss_reason, self.confidence_baseline)
+
+    @property
+    def confidence_baseline(self) -> float:
+        """Median confidence of the recent good matches (nan before there are a few)."""
+        if len(self._good_confidences) < MIN_BASELINE:
+            return float("nan")
+        return float(np.median(self._good_confidences))
+
+    def _loss_check(self) -> str:
+        """Why the track is lost now ("" = it is not)."""
+        if self._failures >= self.cfg.lost_after_failures:
+            return f"{self._failures} failed or weak matches in a row"
+        if len(self._nis) == self.cfg.nis_window and float(np.mean(self._nis)) > self._nis_bound:
+            return f"mean NIS {np.mean(self._nis):.1f} of the last {len(self._nis)} updates > {self._nis_bound:.1f}"
+        pos_std = math.sqrt(max(self.ekf.covariance[0, 0], self.ekf.covariance[1, 1]))
+        if pos_std > self.cfg.lost_position_std_m:
+            return f"position std {pos_std:.1f} m > {self.cfg.lost_position_std_m} m"
+        return ""
 
     def relocalize(self, scan: PolarScan) -> bool:
         """Ask the global localizer now (the `~/relocalize` service); True if it gave a pose."""
@@ -262,15 +337,82 @@ class Localizer:
         if self.global_localizer is None:
             return False
         gp = self.global_localizer.localize(scan, self.base_to_radar)
-        if not gp.confident:
-            return False
+        if self.matcher is None or self.map_store is None:  # nothing to verify with: trust a confident answer
+            if not gp.confident:
+                return False
+            pose, cov = gp.pose, np.asarray(gp.covariance, dtype=np.float64)
+        else:
+            verified = self._verify_hypotheses(scan, gp)
+            if verified is None:
+                return False
+            pose, cov = verified
         was_initialized = self.ekf.initialized
-        self.set_initial_pose(gp.pose, np.asarray(gp.covariance, dtype=np.float64))
+        velocity = self._velocity.copy()
+        self.set_initial_pose(pose, cov)
+        self._velocity = velocity  # the vehicle's motion is still known from odometry
         if was_initialized:
             self.relocalizations += 1
-        if self.matcher is not None:
-            self.matcher.clear_map()
         return True
+
+    def _hypotheses(self, gp) -> list[Pose2]:
+        """The global answer and its other candidates, one per place, best first."""
+        poses = [gp.pose] + [c[2] for c in getattr(gp, "candidates", ()) or ()]
+        out: list[Pose2] = []
+        for p in poses:
+            if all(p.distance(q) > 2.0 for q in out):
+                out.append(p)
+            if len(out) >= self.cfg.verify_candidates:
+                break
+        return out
+
+    def _verify_hypotheses(self, scan: PolarScan, gp) -> tuple[Pose2, np.ndarray] | None:
+        """Check each global hypothesis with the tracking matcher; the verified pose or None."""
+        base = self.confidence_baseline
+        need = self.cfg.verify_min_confidence if math.isnan(base) else self.cfg.verify_ratio * base
+        passed = []  # (confidence, base pose, covariance, hypothesis)
+        notes = []
+        for hyp in self._hypotheses(gp):
+            match, pose, cov = self._match_at(scan, hyp, refine=True)
+            notes.append(f"({hyp.x:.1f}, {hyp.y:.1f}): confidence {match.confidence:.2f}"
+                         + (" at edge" if match.at_edge else ""))
+            if not match.at_edge and match.confidence >= need:
+                passed.append((match.confidence, pose, cov, hyp))
+        self.matcher.clear_map()  # the anchor is at the last hypothesis: refetch at the track
+        if not passed:
+            self.last_verification = f"no hypothesis verified (need confidence >= {need:.2f}): " + "; ".join(notes)
+            return None
+        passed.sort(key=lambda t: -t[0])
+        best = passed[0]
+        rivals = [t for t in passed[1:] if t[1].distance(best[1]) > self.cfg.verify_separation_m]
+        if rivals:
+            self.last_verification = (f"ambiguous: {len(rivals) + 1} places verified "
+                                      f"(need confidence >= {need:.2f}): " + "; ".join(notes))
+            return None
+        self.last_verification = f"verified (need confidence >= {need:.2f}): " + "; ".join(notes)
+        # A little extra uncertainty on top of one scan's match: the filter settles over the next scans.
+        cov = best[2] + np.diag([0.25, 0.25, math.radians(1.0) ** 2])
+        return best[1], cov
+
+    def _match_at(self, scan: PolarScan, base: Pose2, refine: bool) -> tuple[MatchResult, Pose2, np.ndarray]:
+        """Match `scan` around base pose `base` (map window fetched there); (match, matched base pose,
+        its covariance). `refine`: match once more from the result when it lands at the search edge."""
+        cfg = self.cfg.matcher
+        predicted_radar = base @ self.base_to_radar
+        if self.matcher.needs_map(predicted_radar):
+            self.matcher.set_map(self._fetch_window(predicted_radar), predicted_radar)
+        velocity = self._radar_velocity() if self.cfg.motion_compensation else None
+        bev = radar_bev(scan, cfg.resolution_m, cfg.radar_px, velocity)
+        match = self.matcher.match(bev, predicted_radar)
+        if refine and match.at_edge:
+            if self.matcher.needs_map(match.pose):
+                self.matcher.set_map(self._fetch_window(match.pose), match.pose)
+            match = self.matcher.match(bev, match.pose)
+        # Offset covariance -> radar pose (rotate by the predicted yaw) -> base pose (T_r @ E^-1).
+        e_inv = self.base_to_radar.inverse()
+        j1 = _rot3(match.pose.yaw - float(match.offset[2]))
+        j2 = compose_jacobian_left(match.pose, e_inv)
+        r = j2 @ j1 @ match.covariance @ j1.T @ j2.T
+        return match, match.pose @ e_inv, r
 
     def _predict(self, stamp_ns: int, odom: Pose2 | None) -> None:
         dt = (stamp_ns - self._last_stamp_ns) * 1e-9 if self._last_stamp_ns is not None else 0.0
@@ -301,22 +443,12 @@ class Localizer:
         return (w > self.cfg.map_threshold).astype(np.float32)
 
     def _match_and_update(self, scan: PolarScan) -> tuple[MatchResult | None, UpdateOutcome | None]:
-        cfg = self.cfg.matcher
-        base = self.ekf.pose
-        predicted_radar = base @ self.base_to_radar
-        if self.matcher.needs_map(predicted_radar):
-            self.matcher.set_map(self._fetch_window(predicted_radar), predicted_radar)
-        velocity = self._radar_velocity() if self.cfg.motion_compensation else None
-        bev = radar_bev(scan, cfg.resolution_m, cfg.radar_px, velocity)
-        match = self.matcher.match(bev, predicted_radar)
+        match, z, r = self._match_at(scan, self.ekf.pose, refine=False)
         if match.at_edge or match.confidence < self.cfg.min_confidence:
             return match, None
-        # Offset covariance -> radar pose (rotate by the predicted yaw) -> base pose (T_r @ E^-1).
-        e_inv = self.base_to_radar.inverse()
-        j1 = _rot3(predicted_radar.yaw)
-        j2 = compose_jacobian_left(match.pose, e_inv)
-        r = j2 @ j1 @ match.covariance @ j1.T @ j2.T
-        z = match.pose @ e_inv
+        base = self.confidence_baseline
+        if not math.isnan(base) and match.confidence < self.cfg.weak_ratio * base:
+            return match, None  # weak: a flatter posterior than this place gives (wrong place?)
         return match, self.ekf.update(z, r)
 
 
