@@ -32,12 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     top = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     groups: dict[str, argparse._SubParsersAction] = {}
     for words, module_name, help_text in COMMANDS:
-        try:
-            module = importlib.import_module(f"radar_lidar_loc.commands.{module_name}")
-        except ModuleNotFoundError as exc:  # TODO(lead): remove once every command module exists
-            if exc.name != f"radar_lidar_loc.commands.{module_name}":
-                raise
-            continue
+        module = importlib.import_module(f"radar_lidar_loc.commands.{module_name}")
         if len(words) == 1:
             sub = top.add_parser(words[0], help=help_text, description=help_text)
         else:

@@ -44,10 +44,14 @@ def use_large_message_profile() -> None:
 
 
 def ros_environment(domain_id: int | None = None) -> dict[str, str]:
-    """Environment for node processes: loopback discovery, an own domain id, the DDS profile."""
+    """Environment for node processes: loopback discovery, a domain id, the DDS profile."""
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else random.randint(1, 100))
+    # An explicit id wins, then the caller's own ROS_DOMAIN_ID (the Makefile and CI set one per run),
+    # else a random one.
+    if domain_id is None:
+        domain_id = int(env["ROS_DOMAIN_ID"]) if env.get("ROS_DOMAIN_ID", "").isdigit() else random.randint(1, 100)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
     env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(profile_path()))
     env["PYTHONUNBUFFERED"] = "1"
     env.setdefault("RLL_TORCH_THREADS", "1")
