@@ -1,22 +1,34 @@
-command: rll train place-recognition --out /tmp/pr_train3/place_recognition.pt --seeds
-  1-2 --routes-per-world 2 --epochs 12 --cache /tmp/rll_pr_cache --force
-git_commit: aa9b558627dbe86bb6bfd3a8869249feaddb5f1a
-created: 2026-12-13T04:01:20+0000
-training_seconds: 396.7
-sample_seconds: 33.0
+command: rll train place-recognition --out /tmp/pr_train4/place_recognition.pt --seeds
+  1-4 --routes-per-world 2 --epochs 12 --cache /tmp/rll_pr_cache --force
+git_commit: 7681ec6bb663f14d760722c16fd02ccfb739bf03
+created: 2026-12-13T04:20:44+0000
+training_seconds: 1016.2
+sample_seconds: 78.4
 train_worlds:
 - preset: urban
   seed: 1
 - preset: urban
   seed: 2
+- preset: urban
+  seed: 3
+- preset: urban
+  seed: 4
 - preset: riverside
   seed: 1
 - preset: riverside
   seed: 2
+- preset: riverside
+  seed: 3
+- preset: riverside
+  seed: 4
 - preset: campus
   seed: 1
 - preset: campus
   seed: 2
+- preset: campus
+  seed: 3
+- preset: campus
+  seed: 4
 validation_worlds:
 - preset: urban
   seed: 900
@@ -33,6 +45,8 @@ config:
   train_seeds:
   - 1
   - 2
+  - 3
+  - 4
   val_seed: 900
   routes_per_world: 2
   val_routes_per_world: 1
@@ -67,88 +81,88 @@ config:
     radar_range_bins: 1900
 epochs:
 - epoch: 1
-  loss: 0.37468
+  loss: 0.35247
   val_recall_at_1:
-    R2L: 37.63
+    R2L: 47.31
     L2L: 100.0
-    R2R: 82.8
-  seconds: 31.3
+    R2R: 91.4
+  seconds: 57.8
 - epoch: 2
-  loss: 0.33332
+  loss: 0.30817
   val_recall_at_1:
-    R2L: 39.78
+    R2L: 50.54
     L2L: 100.0
-    R2R: 92.47
-  seconds: 28.0
+    R2R: 88.17
+  seconds: 70.4
 - epoch: 3
-  loss: 0.31615
+  loss: 0.29577
   val_recall_at_1:
-    R2L: 45.16
+    R2L: 48.39
     L2L: 100.0
-    R2R: 87.1
-  seconds: 27.3
+    R2R: 90.32
+  seconds: 71.8
 - epoch: 4
-  loss: 0.30082
+  loss: 0.28232
   val_recall_at_1:
-    R2L: 45.16
+    R2L: 48.39
     L2L: 100.0
-    R2R: 89.25
-  seconds: 26.2
+    R2R: 90.32
+  seconds: 112.3
 - epoch: 5
-  loss: 0.29585
+  loss: 0.27296
   val_recall_at_1:
     R2L: 47.31
     L2L: 100.0
     R2R: 89.25
-  seconds: 33.8
+  seconds: 76.3
 - epoch: 6
-  loss: 0.29114
+  loss: 0.26528
   val_recall_at_1:
-    R2L: 48.39
+    R2L: 61.29
     L2L: 100.0
-    R2R: 91.4
-  seconds: 29.7
+    R2R: 92.47
+  seconds: 82.3
 - epoch: 7
-  loss: 0.27458
+  loss: 0.26034
   val_recall_at_1:
-    R2L: 52.69
+    R2L: 58.06
     L2L: 100.0
-    R2R: 84.95
-  seconds: 28.7
+    R2R: 89.25
+  seconds: 72.1
 - epoch: 8
-  loss: 0.27449
+  loss: 0.25125
   val_recall_at_1:
-    R2L: 48.39
+    R2L: 54.84
     L2L: 100.0
-    R2R: 89.25
-  seconds: 33.1
+    R2R: 87.1
+  seconds: 85.7
 - epoch: 9
-  loss: 0.26462
+  loss: 0.24771
   val_recall_at_1:
-    R2L: 50.54
+    R2L: 61.29
     L2L: 100.0
-    R2R: 91.4
-  seconds: 28.9
+    R2R: 87.1
+  seconds: 109.3
 - epoch: 10
-  loss: 0.26132
-  val_recall_at_1:
-    R2L: 56.99
-    L2L: 100.0
-    R2R: 89.25
-  seconds: 30.0
-- epoch: 11
-  loss: 0.25431
-  val_recall_at_1:
-    R2L: 55.91
-    L2L: 100.0
-    R2R: 88.17
-  seconds: 28.8
-- epoch: 12
-  loss: 0.24988
+  loss: 0.24341
   val_recall_at_1:
     R2L: 59.14
     L2L: 100.0
+    R2R: 91.4
+  seconds: 65.9
+- epoch: 11
+  loss: 0.23689
+  val_recall_at_1:
+    R2L: 62.37
+    L2L: 100.0
+    R2R: 90.32
+  seconds: 64.4
+- epoch: 12
+  loss: 0.23552
+  val_recall_at_1:
+    R2L: 67.74
+    L2L: 100.0
     R2R: 89.25
-  seconds: 36.2
+  seconds: 67.0
 torch_threads: 1
-weights_sha256_16: 6c890f5f7dfe673f
+weights_sha256_16: 905594a7aeb43b26
