@@ -13,7 +13,6 @@ from radar_lidar_loc.nn.place_recognition_net import PlaceRecognitionNet
 from radar_lidar_loc.place_recognition.descriptors import (
     estimate_yaw,
     fft_descriptor,
-    radar_ring_sector,
 )
 from radar_lidar_loc.place_recognition.index import DescriptorIndex
 from radar_lidar_loc.radar import PolarScan
@@ -30,19 +29,14 @@ def _rotated(scan: PolarScan, rows: int) -> PolarScan:
                      scan.range_resolution_m, scan.encoder_size)
 
 
-def test_fast_ring_sector_equals_polar_scan_method(scans):
-    for s in scans[:2]:
-        np.testing.assert_allclose(radar_ring_sector(s), s.to_ring_sector(), atol=1e-6)
-
-
 def test_fft_descriptor_is_invariant_to_any_sector_shift(scans):
-    img = radar_ring_sector(scans[0])
+    img = scans[0].to_ring_sector()
     d0 = fft_descriptor(img)
     assert d0.shape == (1024,)
     assert np.linalg.norm(d0) == pytest.approx(1.0)
     for k in (1, 7, 60, 119):
         np.testing.assert_allclose(fft_descriptor(np.roll(img, k, axis=1)), d0, atol=1e-6)
-    other = fft_descriptor(radar_ring_sector(scans[3]))
+    other = fft_descriptor(scans[3].to_ring_sector())
     assert np.linalg.norm(other - d0) > 1e-3
 
 
@@ -53,15 +47,15 @@ def test_network_descriptor_and_yaw_of_rotated_real_scan(scans):
     # 40 azimuth rows = 36 deg = 12 sectors: a multiple of the U-Net's pooling grid (4 sectors),
     # so embedding and descriptor are exactly equivariant / invariant.
     with torch.no_grad():
-        e0, d0 = net(torch.from_numpy(radar_ring_sector(scan))[None])
-        e1, d1 = net(torch.from_numpy(radar_ring_sector(_rotated(scan, 40)))[None])
+        e0, d0 = net(torch.from_numpy(scan.to_ring_sector())[None])
+        e1, d1 = net(torch.from_numpy(_rotated(scan, 40).to_ring_sector())[None])
     np.testing.assert_allclose(d1.numpy(), d0.numpy(), atol=1e-5)
     yaw, peak = estimate_yaw(e1[0].numpy(), e0[0].numpy())
     assert yaw == pytest.approx(math.radians(36.0), abs=math.radians(0.5))
     assert peak > 0.99
     # An angle off the grid (-50.4 deg = -56 rows): still the right yaw within one sector.
     with torch.no_grad():
-        e2, d2 = net(torch.from_numpy(radar_ring_sector(_rotated(scan, -56)))[None])
+        e2, d2 = net(torch.from_numpy(_rotated(scan, -56).to_ring_sector())[None])
     yaw2, _ = estimate_yaw(e2[0].numpy(), e0[0].numpy())
     assert yaw2 == pytest.approx(math.radians(-50.4), abs=math.radians(3.0))
 

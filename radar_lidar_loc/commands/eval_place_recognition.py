@@ -48,7 +48,6 @@ def _radar_queries(session, max_queries: int, rings: int, sectors: int, max_rang
     """(positions (Q, 2), images (Q, R, S), scans' conversion ms) of the query drive's radar scans."""
     from tqdm import tqdm
 
-    from radar_lidar_loc.place_recognition.descriptors import radar_ring_sector
 
     xy, imgs, conv_ms = [], [], []
     n = len(session)
@@ -57,7 +56,7 @@ def _radar_queries(session, max_queries: int, rings: int, sectors: int, max_rang
         if i % step or frame.gt is None:
             continue
         t0 = time.perf_counter()
-        img = radar_ring_sector(frame.scan, rings, sectors, max_range_m)
+        img = frame.scan.to_ring_sector(rings, sectors, max_range_m)
         conv_ms.append((time.perf_counter() - t0) * 1e3)
         # The query's position is the radar's; the map keyframes are base_link poses.
         b2r = session.info.base_to_radar

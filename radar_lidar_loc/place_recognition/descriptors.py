@@ -17,7 +17,6 @@ import math
 import numpy as np
 
 from radar_lidar_loc.errors import BadInputError
-from radar_lidar_loc.radar import PolarScan
 
 DESCRIPTOR_SIZE = 32  # centre crop of the shifted |FFT2|: 32 x 32 = 1024 values (DiSCO)
 
@@ -82,38 +81,3 @@ def estimate_yaw(query: np.ndarray, candidate: np.ndarray) -> tuple[float, float
     frac = 0.5 * (left - right) / denom if denom < 0 else 0.0
     yaw = (k + frac) * 2.0 * math.pi / s
     return (yaw + math.pi) % (2.0 * math.pi) - math.pi, float(mid)
-
-
-def radar_ring_sector(scan: PolarScan, rings: int = 40, sectors: int = 120, max_range_m: float = 80.0) -> np.ndarray:
-    """Same image as `scan.to_ring_sector(rings, sectors, max_range_m)`, vectorized (~1 ms).
-
-    (rings, sectors) float32: mean intensity of the bins of each ring, then the mean of the
-    azimuth rows whose clockwise angle falls in each sector; empty sectors (fewer azimuths than
-    sectors) take their circularly nearest filled sector.
-    """
-    if rings <= 0 or sectors <= 0 or max_range_m <= 0:
-        raise BadInputError(f"ring x sector image needs positive rings, sectors, max_range_m; got "
-                            f"{rings}, {sectors}, {max_range_m}")
-    inten = scan.intensities
-    a, b = inten.shape
-    n_bins = min(b, int(round(max_range_m / scan.range_resolution_m)))
-    if n_bins < rings:
-        raise BadInputError(f"radar scan has {n_bins} bins within {max_range_m} m, fewer than {rings} rings")
-    ring_of_bin = np.minimum((np.arange(n_bins) * rings) // n_bins, rings - 1)
-    starts = np.searchsorted(ring_of_bin, np.arange(rings))
-    counts = np.diff(np.append(starts, n_bins))
-    per_ring = np.add.reduceat(inten[:, :n_bins], starts, axis=1, dtype=np.float64) / counts[None, :]
-    sector_of_row = np.floor(scan.azimuths_cw_rad / (2.0 * np.pi) * sectors).astype(np.int64) % sectors
-    order = np.argsort(sector_of_row, kind="stable")
-    srt = sector_of_row[order]
-    filled_ids, first = np.unique(srt, return_index=True)
-    sums = np.add.reduceat(per_ring[order], first, axis=0)
-    n_rows = np.diff(np.append(first, a))
-    out = np.zeros((sectors, rings), dtype=np.float64)
-    out[filled_ids] = sums / n_rows[:, None]
-    if len(filled_ids) < sectors:
-        idx = np.arange(sectors)
-        missing = np.setdiff1d(idx, filled_ids)
-        gap = np.abs(((filled_ids[None, :] - missing[:, None]) + sectors / 2) % sectors - sectors / 2)
-        out[missing] = out[filled_ids[np.argmin(gap, axis=1)]]
-    return out.T.astype(np.float32)

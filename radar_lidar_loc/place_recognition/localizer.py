@@ -20,7 +20,7 @@ from radar_lidar_loc.errors import BadInputError, BadMapError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.nn import weights as weight_io
 from radar_lidar_loc.place_recognition import index as pr_index
-from radar_lidar_loc.place_recognition.descriptors import estimate_yaw, radar_ring_sector
+from radar_lidar_loc.place_recognition.descriptors import estimate_yaw
 from radar_lidar_loc.radar import PolarScan
 
 SHIPPED_WEIGHTS = weight_io.WEIGHTS_DIR / "place_recognition.pt"
@@ -125,7 +125,7 @@ class EmbeddingModel:
 
     def radar_image(self, scan: PolarScan) -> np.ndarray:
         cfg = self.net.config
-        return radar_ring_sector(scan, cfg.rings, cfg.sectors, cfg.max_range_m)
+        return scan.to_ring_sector(cfg.rings, cfg.sectors, cfg.max_range_m)
 
 
 def _map_dir(map_store) -> Path | None:

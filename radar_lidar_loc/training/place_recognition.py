@@ -217,7 +217,6 @@ def generate_places(preset: str, seed: int, n_routes: int, cfg: SampleConfig, wo
                     progress=None) -> PlaceSamples:
     """Render places along `n_routes` routes of the world (preset, seed) with the simulator's sample API."""
     from radar_lidar_loc.geometry import Pose2
-    from radar_lidar_loc.place_recognition.descriptors import radar_ring_sector
     from radar_lidar_loc.radar import RadarParams
     from radar_lidar_loc.sim.samples import SampleGenerator
 
@@ -256,7 +255,7 @@ def generate_places(preset: str, seed: int, n_routes: int, cfg: SampleConfig, wo
             poses[i] = (a, pos)
             for j, (pose, scans, day) in enumerate(((a, day0, 0), (pos, day1, 1))):
                 scan = gen.radar_scan(Pose2.from_array(pose), day=day, rng=rng)
-                radar[i, j] = radar_ring_sector(scan, cfg.rings, cfg.sectors, cfg.max_range_m)
+                radar[i, j] = scan.to_ring_sector(cfg.rings, cfg.sectors, cfg.max_range_m)
                 lid[i, j] = scans.ring_sector(pose, cfg)
             if progress is not None:
                 progress.update(1)
