@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import random
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -50,9 +51,10 @@ class Processes:
         return self.start([sys.executable, *script_and_args], env, **kw)
 
     def stop_all(self) -> None:
+        # SIGINT first: rclpy processes shut down cleanly on it.
         for p in self.procs:
             if p.poll() is None:
-                p.terminate()
+                p.send_signal(signal.SIGINT)
         for p in self.procs:
             try:
                 p.wait(timeout=10)

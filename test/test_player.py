@@ -13,12 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import OXFORD_DIR, Processes
 
 from radar_lidar_loc.datasets import TOPIC_GT, TOPIC_ODOM, TOPIC_RADAR, Session, SessionInfo, SessionWriter
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.radar import PolarScan
 
-SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "data" / "oxford-radar-sample"
+SAMPLE = OXFORD_DIR
 
 SUBSCRIBER = textwrap.dedent('''
     """Records radar (raw bytes), ground truth and /clock as JSON lines; prints READY when subscribed."""
@@ -97,35 +98,7 @@ def _bag_radar(path: Path) -> list[tuple[int, str]]:
         return [(ts, hashlib.sha256(raw).hexdigest()) for _, _, ts, raw in s.raw_messages([TOPIC_RADAR])]
 
 
-class _Procs:
-    def __init__(self) -> None:
-        self.procs: list[subprocess.Popen] = []
-
-    def start(self, args: list[str], env: dict[str, str]) -> subprocess.Popen:
-        p = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        self.procs.append(p)
-        return p
-
-    def stop(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in self.procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-
-
-@pytest.fixture
-def procs():
-    p = _Procs()
-    yield p
-    p.stop()
-
-
-def _start_sink(procs: _Procs, tmp_path: Path, env: dict, want: int, timeout: float) -> tuple[subprocess.Popen, Path]:
+def _start_sink(procs: Processes, tmp_path: Path, env: dict, want: int, timeout: float) -> tuple[subprocess.Popen, Path]:
     script = tmp_path / "sink.py"
     script.write_text(SUBSCRIBER)
     out = tmp_path / "received.jsonl"
@@ -134,7 +107,8 @@ def _start_sink(procs: _Procs, tmp_path: Path, env: dict, want: int, timeout: fl
     return sink, out
 
 
-def test_player_replays_radar_with_recorded_timing(session_path, tmp_path, procs):
+def test_player_replays_radar_with_recorded_timing(session_path, tmp_path, processes):
+    procs = processes
     env = _env(111)
     bag = _bag_radar(session_path)
     sink, out = _start_sink(procs, tmp_path, env, len(bag), 40.0)
@@ -159,7 +133,8 @@ def test_player_replays_radar_with_recorded_timing(session_path, tmp_path, procs
     assert clock[-1] >= bag[-1][0]
 
 
-def test_player_topics_filter_offset_and_loop(session_path, tmp_path, procs):
+def test_player_topics_filter_offset_and_loop(session_path, tmp_path, processes):
+    procs = processes
     env = _env(112)
     bag = _bag_radar(session_path)
     with Session(session_path) as s:
