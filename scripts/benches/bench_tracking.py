@@ -46,5 +46,20 @@ def register(bench, timeit) -> None:
                 ekf.update(r.pose, r.covariance, gate=False)
 
             out[f"{name}: per scan (BEV + embed + search + EKF)"] = timeit(per_scan, repeat=20)
+            # The stages of one scan, timed apart (search = match minus the radar embedding).
+            s1 = scans[1]
+            bev1 = radar_bev(s1, 0.5, cfg.matcher.radar_px, (8.0, 0.0, 0.02))
+            out[f"{name}: stage radar BEV (motion-compensated)"] = timeit(
+                lambda s1=s1: radar_bev(s1, 0.5, cfg.matcher.radar_px, (8.0, 0.0, 0.02)), repeat=20)
+            out[f"{name}: stage radar embedding"] = timeit(lambda emb=emb, b=bev1: emb.embed(b, "radar"), repeat=20)
+            out[f"{name}: stage embedding + candidate search"] = timeit(
+                lambda m=m, b=bev1: m.match(b, Pose2(2.0, 0.0, 0.0)), repeat=20)
+            r1 = m.match(bev1, Pose2(2.0, 0.0, 0.0))
+
+            def filter_step(ekf=ekf, r1=r1):
+                ekf.predict((2.0, 0.0, 0.0))
+                ekf.update(r1.pose, r1.covariance, gate=False)
+
+            out[f"{name}: stage EKF predict + update"] = timeit(filter_step, repeat=50)
             out[f"{name}: embed a 384 px map window"] = timeit(lambda m=m, w=window: m.set_map(w, Pose2()), repeat=5)
         return out
