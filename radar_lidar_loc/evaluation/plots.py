@@ -47,15 +47,22 @@ def plot_trajectories(path: str | Path, truth: np.ndarray, estimates: dict[str, 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 8))
+    # Equal axes with a margin; the figure takes the drive's aspect (within limits) so a long
+    # straight drive is not squeezed into a thin line.
+    lo, hi = truth[:, :2].min(axis=0), truth[:, :2].max(axis=0)
+    span = np.maximum(hi - lo, 1.0)
+    pad = 0.15 * span.max()
+    aspect = float(np.clip((span[1] + 2 * pad) / (span[0] + 2 * pad), 0.35, 2.0))
+    fig, ax = plt.subplots(figsize=(9, 9 * aspect + 1.0))
     ax.plot(truth[:, 0], truth[:, 1], "k-", lw=2, label="ground truth")
     for name, p in estimates.items():
         if len(p):
             ax.plot(p[:, 0], p[:, 1], lw=1, label=name)
-    ax.set_aspect("equal")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.legend()
+    ax.legend(loc="best", framealpha=0.8)
     ax.set_title(title)
     fig.tight_layout()
     _save(fig, Path(path))
