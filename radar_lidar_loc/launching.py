@@ -9,6 +9,7 @@ then terminates and finally kills what is left.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 import signal
@@ -56,6 +57,25 @@ def ros_environment(domain_id: int | None = None) -> dict[str, str]:
     env["PYTHONUNBUFFERED"] = "1"
     env.setdefault("RLL_TORCH_THREADS", "1")
     return env
+
+
+_ROS_VARS = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")
+
+
+@contextlib.contextmanager
+def ros_variables(env: dict[str, str]):
+    """Use `env`'s ROS variables in this process too (call `rclpy.init` inside), so a benchmark
+    or tool can talk to the nodes it started with `env`; restores the old values on exit."""
+    old = {k: os.environ.get(k) for k in _ROS_VARS}
+    os.environ.update({k: env[k] for k in _ROS_VARS if k in env})
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 class ProcessGroup:

@@ -42,10 +42,26 @@ def _seeds(text: str) -> tuple[int, ...]:
     return tuple(out)
 
 
+def _extra_worlds(text: str) -> tuple[tuple[str, int], ...]:
+    """'urban:5-8;campus:9' -> (('urban', 5), ..., ('campus', 9))."""
+    out: list[tuple[str, int]] = []
+    for part in text.split(";"):
+        if not part.strip():
+            continue
+        preset, sep, seeds = part.partition(":")
+        if not sep or not preset.strip():
+            raise argparse.ArgumentTypeError(f"extra worlds must look like 'urban:5-8', got {part!r}")
+        out.extend((preset.strip(), s) for s in _seeds(seeds))
+    return tuple(out)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="weights file to write (default: the shipped one)")
     p.add_argument("--presets", default="urban,riverside,campus", help="comma-separated world presets")
     p.add_argument("--seeds", type=_seeds, default=None, help="training world seeds, e.g. 1-8 (all < 1000)")
+    p.add_argument("--extra-worlds", type=_extra_worlds, default=(),
+                   help="more training worlds for some presets, e.g. 'urban:5-8' or 'urban:5-8;campus:9' "
+                        "(weights the data toward hard presets; all seeds < 1000)")
     p.add_argument("--val-seed", type=int, default=None, help="validation world seed (< 1000, not a training seed)")
     p.add_argument("--routes-per-world", type=int, default=None, help="training routes (~30 places each) per world")
     p.add_argument("--workers", type=int, default=None, help="sample-rendering processes (default 2, niced)")
@@ -79,6 +95,10 @@ def _config(args):
     cfg = replace(cfg, **over)
     if cfg.val_seed in cfg.train_seeds:
         raise BadInputError(f"--val-seed {cfg.val_seed} is also a training seed: pick another")
+    for preset, seed in args.extra_worlds:
+        if seed >= 1000 or seed == cfg.val_seed:
+            raise BadInputError(f"--extra-worlds seed {seed} of {preset}: training seeds must be < 1000 and "
+                                f"differ from the validation seed {cfg.val_seed}")
     if cfg.epochs < 1 or cfg.routes_per_world < 1 or cfg.workers < 1:
         raise BadInputError("--epochs, --routes-per-world and --workers must be >= 1")
     return cfg
@@ -153,6 +173,7 @@ def run(args: argparse.Namespace) -> int:
     cache_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     worlds = [(p, s) for p in cfg.presets for s in cfg.train_seeds]
+    worlds += [w for w in args.extra_worlds if w not in worlds]
     jobs = [(p, s, cfg.routes_per_world) for p, s in worlds] + [(p, cfg.val_seed, cfg.val_routes_per_world)
                                                                 for p in cfg.presets]
     parts = _load_worlds(jobs, cfg, cache_dir)
@@ -185,7 +206,8 @@ def run(args: argparse.Namespace) -> int:
         "torch_threads": int(os.environ.get("RLL_TORCH_THREADS", "1")),
     }
     meta = {**model.meta(), "training": {k: record[k] for k in ("command", "git_commit", "created")},
-            "train_seeds": list(cfg.train_seeds), "presets": list(cfg.presets)}
+            "train_seeds": list(cfg.train_seeds), "presets": list(cfg.presets),
+            "extra_worlds": [f"{p}:{s}" for p, s in args.extra_worlds]}
     weight_io.save_weights(model.state_dict(), out, meta)
     record["weights_sha256_16"] = weight_io.weights_hash(out)
     rec_path = out.with_suffix(".yaml")

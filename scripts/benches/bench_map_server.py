@@ -39,20 +39,21 @@ def _rss_mb(pid: int) -> float:
 
 
 def _serve_and_measure(map_dir: Path, centres: list[tuple[float, float]], cache_tiles: int) -> dict:
-    import rclpy
-    from geometry_msgs.msg import PointStamped
-
-    from radar_lidar_loc.launching import ros_environment
+    from radar_lidar_loc.launching import ros_environment, ros_variables
 
     env = ros_environment()
     proc = subprocess.Popen([sys.executable, "-m", "radar_lidar_loc.ros.map_server_node", "--ros-args",
                              "-p", f"map_dir:={map_dir}", "-p", f"cache_tiles:={cache_tiles}",
                              "-p", "full_map_resolution_m:=5.0", "-p", "update_distance_m:=1.0"],
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    import os
+    with ros_variables(env):
+        return _measure(proc, centres)
 
-    old = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-    os.environ.update({k: env[k] for k in old})
+
+def _measure(proc: subprocess.Popen, centres: list[tuple[float, float]]) -> dict:
+    import rclpy
+    from geometry_msgs.msg import PointStamped
+
     rclpy.init()
     node = rclpy.create_node("bench_map_request")
     pub = node.create_publisher(PointStamped, "/map/request", 10)
@@ -73,11 +74,6 @@ def _serve_and_measure(map_dir: Path, centres: list[tuple[float, float]], cache_
     finally:
         node.destroy_node()
         rclpy.shutdown()
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
         proc.terminate()
         proc.wait(timeout=20)
 

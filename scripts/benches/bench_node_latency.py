@@ -28,17 +28,61 @@ def _data(tmp: Path) -> tuple[Path, Path]:
     return tmp / "sim" / "query_session", tmp / "map"
 
 
+def _measure(frames: list) -> tuple[dict[int, float], dict[int, float]]:
+    """Publish the scans at 4 Hz after an initial pose: (publish times, /radar_pose arrival times)."""
+    import numpy as np
+    import rclpy
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from sensor_msgs.msg import Image
+
+    from radar_lidar_loc.geometry import Pose2
+    from radar_lidar_loc.ros.common import image_msg_from_scan, ns_to_stamp, pose_to_msg, reliable_qos, stamp_to_ns
+
+    rclpy.init()
+    node = rclpy.create_node("bench_node_latency")
+    radar_pub = node.create_publisher(Image, "/radar/polar", reliable_qos(5))
+    init_pub = node.create_publisher(PoseWithCovarianceStamped, "/initialpose", reliable_qos(5))
+    sent: dict[int, float] = {}
+    got: dict[int, float] = {}
+    node.create_subscription(PoseWithCovarianceStamped, "/radar_pose",
+                             lambda m: got.setdefault(stamp_to_ns(m.header.stamp), time.perf_counter()),
+                             reliable_qos(50))
+
+    def spin_for(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.02)
+
+    try:
+        deadline = time.monotonic() + 90
+        while (radar_pub.get_subscription_count() == 0 or init_pub.get_subscription_count() == 0) \
+                and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.1)
+        spin_for(1.0)
+        first = frames[0]
+        init_pub.publish(pose_to_msg(first.gt or Pose2(), np.diag([0.25, 0.25, 0.001]), ns_to_stamp(first.stamp_ns)))
+        spin_for(1.0)
+        for f in frames:
+            msg = image_msg_from_scan(f.scan, stamp_ns=f.stamp_ns)
+            sent[f.stamp_ns] = time.perf_counter()
+            radar_pub.publish(msg)
+            spin_for(0.25)  # the radar's 4 Hz
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end and len(got) < len(sent):
+            rclpy.spin_once(node, timeout_sec=0.05)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+    return sent, got
+
+
 def register(bench, timeit) -> None:
     @bench("node_latency")
     def bench_node_latency() -> dict:
         import numpy as np
-        import rclpy
-        from geometry_msgs.msg import PoseWithCovarianceStamped
 
         from radar_lidar_loc.datasets.session import Session
-        from radar_lidar_loc.geometry import Pose2
-        from radar_lidar_loc.launching import ros_environment, use_large_message_profile
-        from radar_lidar_loc.ros.common import image_msg_from_scan, ns_to_stamp, pose_to_msg, reliable_qos, stamp_to_ns
+        from radar_lidar_loc.launching import ros_environment, ros_variables
 
         with tempfile.TemporaryDirectory() as tmpd:
             query, map_dir = _data(Path(tmpd))
@@ -50,55 +94,15 @@ def register(bench, timeit) -> None:
                                      "-p", f"map_dir:={map_dir}", "-p", f"base_to_radar_x:={ext.x}",
                                      "-p", f"base_to_radar_y:={ext.y}", "-p", f"base_to_radar_yaw:={ext.yaw}"],
                                     env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-            os.environ.update({k: env[k] for k in saved})
-            use_large_message_profile()
-            rclpy.init()
-            node = rclpy.create_node("bench_node_latency")
-            from sensor_msgs.msg import Image
-
-            radar_pub = node.create_publisher(Image, "/radar/polar", reliable_qos(5))
-            init_pub = node.create_publisher(PoseWithCovarianceStamped, "/initialpose", reliable_qos(5))
-            sent: dict[int, float] = {}
-            got: dict[int, float] = {}
-            node.create_subscription(PoseWithCovarianceStamped, "/radar_pose",
-                                     lambda m: got.setdefault(stamp_to_ns(m.header.stamp), time.perf_counter()),
-                                     reliable_qos(50))
             try:
-                deadline = time.monotonic() + 90
-                while (radar_pub.get_subscription_count() == 0 or init_pub.get_subscription_count() == 0) \
-                        and time.monotonic() < deadline:
-                    rclpy.spin_once(node, timeout_sec=0.1)
-                time.sleep(1.0)
-                first = frames[0]
-                init_pub.publish(pose_to_msg(first.gt or Pose2(), np.diag([0.25, 0.25, 0.001]),
-                                             ns_to_stamp(first.stamp_ns)))
-                end = time.monotonic() + 1.0
-                while time.monotonic() < end:
-                    rclpy.spin_once(node, timeout_sec=0.05)
-                for f in frames:
-                    msg = image_msg_from_scan(f.scan, stamp_ns=f.stamp_ns)
-                    sent[f.stamp_ns] = time.perf_counter()
-                    radar_pub.publish(msg)
-                    end = time.monotonic() + 0.25  # the radar's 4 Hz
-                    while time.monotonic() < end:
-                        rclpy.spin_once(node, timeout_sec=0.02)
-                end = time.monotonic() + 3.0
-                while time.monotonic() < end and len(got) < len(sent):
-                    rclpy.spin_once(node, timeout_sec=0.05)
+                with ros_variables(env):
+                    sent, got = _measure(frames)
             finally:
-                node.destroy_node()
-                rclpy.shutdown()
-                for k, v in saved.items():
-                    if v is None:
-                        os.environ.pop(k, None)
-                    else:
-                        os.environ[k] = v
                 proc.terminate()
                 proc.wait(timeout=20)
-            lat = [(got[s] - sent[s]) * 1e3 for s in sent if s in got]
-            if not lat:
-                return {"radar message -> /radar_pose": {"error": "no /radar_pose received"}}
-            return {"radar message -> /radar_pose (across processes)": {
-                "median_ms": float(np.median(lat)), "p95_ms": float(np.percentile(lat, 95)), "n": len(lat)},
-                "scans answered": f"{len(lat)} of {len(sent)}"}
+        lat = [(got[s] - sent[s]) * 1e3 for s in sent if s in got]
+        if not lat:
+            return {"radar message -> /radar_pose": {"error": "no /radar_pose received"}}
+        return {"radar message -> /radar_pose (across processes)": {
+            "median_ms": float(np.median(lat)), "p95_ms": float(np.percentile(lat, 95)), "n": len(lat)},
+            "scans answered": f"{len(lat)} of {len(sent)}"}
