@@ -59,7 +59,7 @@ def plot_trajectories(path: str | Path, truth: np.ndarray, estimates: dict[str, 
         if len(p):
             ax.plot(p[:, 0], p[:, 1], lw=1, label=name)
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.margins(0.05)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.legend(loc="best", framealpha=0.8)
