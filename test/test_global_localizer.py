@@ -114,6 +114,40 @@ def test_unconfident_when_thresholds_forbid_and_bad_inputs(small_map):
         strict.localize(scan)
 
 
+@pytest.mark.slow
+def test_verification_by_the_tracking_matcher(small_map):
+    """With a verifier, the answer is the matched pose (finer than the 2 m keyframes) or a refusal."""
+    from radar_lidar_loc.mapping import MapStore
+    from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig
+
+    src, gen, poses = small_map
+    store = MapStore(src)
+    plain = GlobalLocalizer(store)
+    gl = GlobalLocalizer(store, verifier=Localizer(store, LocalizerConfig(verify_candidates=5)))
+    errors, answered = [], 0
+    for k, i in enumerate(range(60, len(poses) - 60, 30)):
+        q = poses[i] @ Pose2(0.3, 0.7, math.radians(10.0 if k % 2 else -10.0))
+        scan = gen.radar_scan(q, day=1, rng=np.random.default_rng(100 + k))
+        res = gl.localize(scan)
+        base = plain.localize(scan)
+        assert [c[0] for c in res.candidates] == [c[0] for c in base.candidates]  # the same descriptor search
+        if res.confident:
+            answered += 1
+            errors.append(res.pose.distance(q))
+            assert "verified" in res.reason and np.all(np.linalg.eigvalsh(res.covariance) > 0)
+            assert res.covariance[0, 0] < 2.0  # the match's covariance, not the descriptor's 1.5 m floor
+        else:
+            assert "no confident match" in res.reason and res.covariance[0, 0] >= 100.0**2 - 1e-6
+    assert answered >= 2 and max(errors) < 1.0, errors
+    # A verifier that cannot pass anything refuses instead of publishing the descriptor's guess.
+    strict = GlobalLocalizer(store, verifier=Localizer(store, LocalizerConfig(verify_candidates=5,
+                                                                              verify_min_confidence=0.999)))
+    res = strict.localize(gen.radar_scan(poses[100], day=1))
+    assert not res.confident and "no hypothesis verified" in res.reason
+    with pytest.raises(BadInputError, match="mounting"):
+        gl.localize(gen.radar_scan(poses[100], day=1), base_to_radar=Pose2(1.0, 0.0, 0.0))
+
+
 def test_missing_map_and_bad_weights(tmp_path):
     from radar_lidar_loc.mapping import MapStore
 

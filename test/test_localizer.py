@@ -174,3 +174,29 @@ def test_backward_time_jump_resets(world):
     assert loc.process(10_000_000_000, radar_scan(world, p @ E, 10_000_000, rng), None) is not None
     assert loc.process(1_000_000_000, radar_scan(world, p @ E, 1_000_000, rng), None) is None  # reset: no pose
     assert not loc.initialized
+
+
+def test_verification_refuses_look_alike_places_and_accepts_a_distinct_one():
+    """Two identical copies of a place verify equally well: ambiguous; a unique place: verified."""
+    from radar_lidar_loc.place_recognition.localizer import GlobalPose
+
+    w = make_world(7)
+    w[600:] = 0.0  # rows are x / 0.5 m
+    w[700:1000] = w[300:600]  # the block at x 150-300 m repeats at x 350-500 m
+    truth = Pose2(225.0, 300.0, 0.3)  # radar pose = truth @ E
+    twin = Pose2(truth.x + 200.0, truth.y, truth.yaw)
+    scan = radar_scan(w, truth @ E, 1_000_000, np.random.default_rng(0))
+    loc = make_localizer(w, verify_candidates=3)
+    cands = ((0, 0.1, twin), (1, 0.2, Pose2(truth.x + 0.8, truth.y - 0.6, truth.yaw + 0.02)))
+    gp = GlobalPose(twin, np.eye(3), 0.1, True, "", cands)
+    assert loc.verify_hypotheses(scan, gp) is None
+    assert loc.last_verification.startswith("ambiguous: 2 places verified")
+    # Without the twin's copy only the true place matches: its matched pose is the answer.
+    w2 = w.copy()
+    w2[700:1000] = 0.0
+    loc2 = make_localizer(w2, verify_candidates=3)
+    pose, cov = loc2.verify_hypotheses(scan, gp)
+    assert loc2.last_verification.startswith("verified") and pose.distance(truth) < 0.3
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    with pytest.raises(BadInputError, match="verify_ambiguity_ratio"):
+        LocalizerConfig(verify_ambiguity_ratio=1.5)

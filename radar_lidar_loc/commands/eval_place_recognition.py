@@ -8,6 +8,12 @@ the threshold are left out (and counted). Scan Context and the shared embedding 
 queries in the same run. Prints a table like the paper's Table I and per-query latency; writes
 the JSON of contract 3 and a recall-vs-distance-threshold PNG.
 
+Verification (`--verify-every N`): every N-th radar query is also localized the way the
+global_localizer node does by default: the embedding's top candidates are checked with the tracking
+matcher against the map (`GlobalLocalizer` with a tracking `Localizer` as verifier) and only a
+verified place is an answer. Its Recall@1 counts refusals as misses; it is reported with the share
+of queries answered and the precision of the answers, in the JSON's additional `verification` key.
+
 Scan Context images: lidar = max point height per cell (the original); radar = mean intensity
 per cell. For R2L the table also shows Scan Context on the lidar occupancy image (the variant with
 the same input as the network); the JSON's `scan_context` holds the max-height numbers.
@@ -41,6 +47,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scaling-km", type=float, default=100.0,
                    help="also time the exact descriptor search on a synthetic database of this many km of "
                         "keyframes (0 = skip)")
+    p.add_argument("--verify-every", type=int, default=4,
+                   help="also run R2L with verification by the tracking matcher on every N-th radar query "
+                        "(0 = skip; ~1 s per query)")
+    p.add_argument("--tracking-weights", type=Path, default=None,
+                   help="tracking weights for the verification (default: shipped)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
 
@@ -117,6 +128,40 @@ def _embedding(model, db_desc: np.ndarray, q_imgs: np.ndarray) -> tuple[np.ndarr
     return idx, ms
 
 
+def _verification(store, session, args, db_xy: np.ndarray) -> dict:
+    """R2L with verification on every `args.verify_every`-th radar query (module docstring)."""
+    from tqdm import tqdm
+
+    from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer
+    from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig
+
+    e = session.info.base_to_radar
+    cfg = LocalizerConfig(weights=str(args.tracking_weights or ""))
+    gl = GlobalLocalizer(store, args.weights, verifier=Localizer(store, cfg, base_to_radar=e))
+    th = args.threshold
+    hits = answered = n = 0
+    ms = []
+    frames = session.radar_frames()
+    for i, frame in enumerate(tqdm(frames, total=len(session), desc="R2L with verification", file=sys.stderr)):
+        if i % args.verify_every or frame.gt is None:
+            continue
+        pr = frame.gt @ e
+        if _nearest_db_distance(np.array([[pr.x, pr.y]]), db_xy)[0] > th:
+            continue  # no keyframe within the threshold: left out, as for the other rows
+        gp = gl.localize(frame.scan, e)
+        n += 1
+        ms.append(gp.query_ms)
+        if gp.confident:
+            answered += 1
+            hits += int(gp.pose.distance(frame.gt) <= th)
+    if n == 0:
+        raise BadInputError("no radar query for the verification: lower --verify-every")
+    return {"R2L": round(100.0 * hits / n, 2), "answered_pct": round(100.0 * answered / n, 2),
+            "precision_pct": round(100.0 * hits / answered, 2) if answered else float("nan"),
+            "queries": n, "every": int(args.verify_every), "candidates": cfg.verify_candidates,
+            "query_ms": round(float(np.median(ms)), 1)}
+
+
 def _recall(err_m: np.ndarray, threshold: float) -> float:
     return float(100.0 * np.mean(err_m <= threshold)) if len(err_m) else float("nan")
 
@@ -156,6 +201,8 @@ def run(args: argparse.Namespace) -> int:
     for p in (out, plot):
         if p.exists() and not args.force:
             raise BadInputError(f"{p} exists: pass --force to overwrite it")
+    if args.verify_every < 0:
+        raise BadInputError(f"--verify-every must be >= 0, got {args.verify_every}")
     if not args.threshold > 0:
         raise BadInputError(f"--threshold must be positive, got {args.threshold}")
     if not args.query.exists():
@@ -226,6 +273,9 @@ def run(args: argparse.Namespace) -> int:
         "methods": results,
         "query_ms": {k: round(float(np.median(v)), 3) for k, v in latency.items()},
     }
+    verification = _verification(store, session, args, db_xy) if args.verify_every else None
+    if verification is not None:
+        doc["verification"] = verification
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(json.dumps(doc, indent=2) + "\n")
@@ -240,6 +290,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"{mode:6}{results['scan_context'][mode]:>14.2f}{results['shared_embedding'][mode]:>18.2f}   "
               f"{counts[mode]}")
     print(f"{'R2L*':6}{_recall(sc_r2l_occ, th):>14.2f}{'':>18}   (* Scan Context on lidar occupancy)")
+    if verification is not None:
+        v = verification
+        print(f"{'R2L+v':6}{'':>14}{v['R2L']:>18.2f}   {v['queries']} (+v: top {v['candidates']} verified by the "
+              f"tracking matcher; answered {v['answered_pct']:.1f}%, precision {v['precision_pct']:.1f}%, "
+              f"median {v['query_ms']:.0f} ms)")
     for k, v in latency.items():
         print(f"query latency {k}: median {np.median(v):.2f} ms, p95 {np.percentile(v, 95):.2f} ms "
               f"(incl. radar ring x sector {np.median(conv_ms):.2f} ms)")

@@ -5,6 +5,11 @@ U-Net embedding -> |FFT2| descriptor -> exact top-k among the map's keyframe des
 submaps, cached in the map store keyed by the weights' hash) -> yaw of each candidate from the
 circular correlation of the embeddings -> a confidence test (distance and distinctiveness of the
 best match against the best candidate elsewhere on the map) -> pose and covariance.
+
+With a `verifier` (a tracking `Localizer`, whose `verify_hypotheses` matches the scan against the
+map window at each of the top candidates with the tracking matcher), the verified place replaces the
+descriptor's answer and its confidence test: the answer is confident only when one place is
+verified, and its pose and covariance are those of the match.
 """
 
 from __future__ import annotations
@@ -144,11 +149,15 @@ class GlobalLocalizer:
             poses and lidar ring x sector images).
         weights: a place-recognition weights file; None = the shipped one.
         config: `GlobalLocalizerConfig`.
+        verifier: None, or anything with `verify_hypotheses(scan, GlobalPose) -> (Pose2, cov) | None`,
+            `last_verification` (str) and `base_to_radar` (a `tracking.Localizer` on the same map):
+            `localize` then answers with the verified place only.
     """
 
     def __init__(self, map_store, weights: str | Path | None = None,
-                 config: GlobalLocalizerConfig | None = None) -> None:
+                 config: GlobalLocalizerConfig | None = None, verifier=None) -> None:
         self.config = config or GlobalLocalizerConfig()
+        self.verifier = verifier
         self.model = EmbeddingModel(weights)
         ids, poses, images = map_store.keyframes()
         ids = np.asarray(ids, dtype=np.int64)
@@ -186,7 +195,24 @@ class GlobalLocalizer:
         """Pose of base_link in the map frame from one radar scan (radar frame), with confidence."""
         t0 = time.perf_counter()
         image = self.model.radar_image(scan)
-        return self.localize_image(image, base_to_radar, t0)
+        gp = self.localize_image(image, base_to_radar, t0)
+        return gp if self.verifier is None else self._verified(scan, gp, base_to_radar, t0)
+
+    def _verified(self, scan: PolarScan, gp: GlobalPose, base_to_radar: Pose2, t0: float) -> GlobalPose:
+        """The descriptor answer `gp` checked by the verifier (module docstring)."""
+        v = self.verifier
+        if v.base_to_radar != base_to_radar:
+            raise BadInputError(f"the verifier's radar mounting {v.base_to_radar} differs from {base_to_radar}")
+        verified = v.verify_hypotheses(scan, gp)
+        ms = (time.perf_counter() - t0) * 1e3
+        if verified is None:
+            cfg = self.config
+            cov = np.diag([cfg.unconfident_sigma_xy_m**2] * 2 + [math.radians(cfg.unconfident_sigma_yaw_deg) ** 2])
+            return GlobalPose(gp.pose, cov, gp.score, False, "no confident match: " + v.last_verification,
+                              gp.candidates, ms)
+        pose, cov = verified
+        return GlobalPose(pose, np.asarray(cov, dtype=np.float64), gp.score, True, v.last_verification,
+                          gp.candidates, ms)
 
     def localize_image(self, image: np.ndarray, base_to_radar: Pose2 = Pose2(), t0: float | None = None) -> GlobalPose:
         """As `localize`, from a radar ring x sector image (rings, sectors) in the radar frame."""

@@ -6,8 +6,10 @@ Subscribes `/radar/polar` (`sensor_msgs/Image`, layout from `radar.layout`; also
 `/global_localization/pose` (`PoseWithCovarianceStamped`, frame `map`, reliable + transient_local)
 with the covariance of the match. An unconfident match is never published as a pose: the Trigger
 response says `success: false` with the reason, `/diagnostics` says so, and the node keeps trying on
-the following scans. Bad scans are rejected with a throttled log line and counted. Missing map or
-bad weights: one clear line and exit code 1 at start.
+the following scans. With `verify` (default), the top `verify_candidates` places are checked with
+the tracking matcher against the map (`GlobalLocalizer`'s verifier, docs/place_recognition.md) and
+only a verified place is published, with the match's covariance. Bad scans are rejected with a
+throttled log line and counted. Missing map or bad weights: one clear line and exit code 1 at start.
 """
 
 from __future__ import annotations
@@ -47,10 +49,16 @@ class GlobalLocalizerNodeConfig:
     map_dir: map store directory (required). weights: place-recognition weights file ('' = the
     shipped ones). base_to_radar_*: pose of the radar in base_link (m, rad). retry_until_confident:
     after an unconfident answer, try again on each following scan until one is confident.
+    verify: check the top candidates with the tracking matcher (`tracking_weights`, '' = shipped)
+    and publish only a verified place; verify_candidates: how many distinct places are checked
+    (~0.1 s each on a 2-core CPU).
     """
 
     map_dir: str = ""
     weights: str = ""
+    verify: bool = True
+    verify_candidates: int = 10
+    tracking_weights: str = ""
     radar: RadarInputConfig = field(default_factory=RadarInputConfig)
     base_to_radar_x: float = 0.0
     base_to_radar_y: float = 0.0
@@ -65,6 +73,9 @@ class GlobalLocalizerNodeConfig:
         for name in ("base_to_radar_x", "base_to_radar_y", "base_to_radar_yaw"):
             if not math.isfinite(getattr(self, name)):
                 raise BadInputError(f"parameter '{name}' must be finite")
+        if self.verify and not 1 <= self.verify_candidates <= self.localizer.top_k:
+            raise BadInputError(f"parameter 'verify_candidates' must be in [1, localizer.top_k = "
+                                f"{self.localizer.top_k}], got {self.verify_candidates}")
 
 
 class GlobalLocalizerNode:
@@ -84,13 +95,21 @@ class GlobalLocalizerNode:
         # Weights first: a bad weights file is reported even when the map is also wrong.
         load_weights(self.cfg.weights or SHIPPED_WEIGHTS)
         store = MapStore(self.cfg.map_dir)
-        self.localizer = GlobalLocalizer(store, self.cfg.weights or None, self.cfg.localizer)
+        verifier = None
+        if self.cfg.verify:
+            from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig
+
+            verifier = Localizer(store, LocalizerConfig(weights=self.cfg.tracking_weights,
+                                                        verify_candidates=self.cfg.verify_candidates),
+                                 base_to_radar=self.base_to_radar)
+        self.localizer = GlobalLocalizer(store, self.cfg.weights or None, self.cfg.localizer, verifier)
         self.log = ThrottledLog(self.node, 5.0)
         self.diag = DiagnosticsReporter(self.node, "global localization")
         for key in ("scans_received", "scans_rejected", "localizations", "confident", "unconfident", "published"):
             self.diag.count(key, 0)
         self.diag.set("keyframes", len(self.localizer))
         self.diag.set("weights_hash", self.localizer.model.hash)
+        self.diag.set("verify_candidates", self.cfg.verify_candidates if self.cfg.verify else 0)
         self.diag.status(DiagnosticsReporter.WARN, "waiting for a radar scan")
         self.pub = self.node.create_publisher(PoseWithCovarianceStamped, "/global_localization/pose", latched_qos())
         self.node.create_subscription(Image, "/radar/polar", self._on_image, sensor_qos())

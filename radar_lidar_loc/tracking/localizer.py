@@ -29,9 +29,11 @@ Per scan (`process`):
    the edge, confidence >= `verify_ratio` x baseline (or `verify_min_confidence` before there is
    a baseline). The best passing candidate re-initialises the filter at the *matched* pose with
    the match covariance, unless another passing candidate more than `verify_separation_m` away
-   makes the answer ambiguous; a confident but wrong global pose is thus refused. The initial
-   pose from global localization goes through the same verification. `recover_after` good
-   matches in a row while lost also end the loss (the track recovered by itself).
+   comes within `verify_ambiguity_ratio` of its confidence (the answer is ambiguous); a confident
+   but wrong global pose is thus refused. The initial pose from global localization goes through
+   the same verification (`verify_hypotheses`, which the global_localizer node and
+   `rll eval place-recognition` also use). `recover_after` good matches in a row while lost also
+   end the loss (the track recovered by itself).
 """
 
 from __future__ import annotations
@@ -75,8 +77,9 @@ class LocalizerConfig:
       chi2_{3 nis_window}(nis_probability) / nis_window.
     recover_after: good matches in a row that end a loss without a global fix.
     relocalize_every: while lost, scans between global-localization attempts.
-    verify_candidates, verify_ratio, verify_min_confidence, verify_separation_m: verification of
-      global-localization hypotheses with the tracking matcher (see module docstring).
+    verify_candidates, verify_ratio, verify_min_confidence, verify_separation_m,
+      verify_ambiguity_ratio: verification of global-localization hypotheses with the tracking
+      matcher (see module docstring).
     initial_std_m, initial_std_deg: covariance given to a pose from /initialpose without one.
     map_supersample, map_threshold: map windows are fetched at resolution / map_supersample and
       max-pooled, then cells above map_threshold become 1: the binary "any map cell under the
@@ -100,10 +103,14 @@ class LocalizerConfig:
     nis_probability: float = 0.9999999
     recover_after: int = 5
     relocalize_every: int = 2
-    verify_candidates: int = 3
+    # Urban 1 km drive, shipped weights: the right place was the embedding's top-1 for 53% of the
+    # radar scans and among its top 10 for 72%; checking 10 places costs ~1 s on this CPU.
+    verify_candidates: int = 10
     verify_ratio: float = 0.7
     verify_min_confidence: float = 0.5
     verify_separation_m: float = 10.0
+    # A rival place as confident as the best within this ratio makes the answer ambiguous.
+    verify_ambiguity_ratio: float = 0.8
     initial_std_m: float = 1.0
     initial_std_deg: float = 2.0
     map_supersample: int = 2
@@ -122,6 +129,8 @@ class LocalizerConfig:
             raise BadInputError("parameters 'map_supersample' >= 1 and 'map_threshold' in [0, 1) are needed")
         if self.lost_position_std_m <= 0 or self.initial_std_m <= 0 or self.initial_std_deg <= 0:
             raise BadInputError("parameters 'lost_position_std_m', 'initial_std_m', 'initial_std_deg' must be > 0")
+        if not 0.0 < self.verify_ambiguity_ratio <= 1.0:
+            raise BadInputError(f"parameter 'verify_ambiguity_ratio' must be in (0, 1], got {self.verify_ambiguity_ratio}")
         for name in ("weak_ratio", "verify_ratio", "verify_min_confidence"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise BadInputError(f"parameter '{name}' must be in [0, 1), got {getattr(self, name)}")
@@ -346,7 +355,7 @@ class Localizer:
                 return False
             pose, cov = gp.pose, np.asarray(gp.covariance, dtype=np.float64)
         else:
-            verified = self._verify_hypotheses(scan, gp)
+            verified = self.verify_hypotheses(scan, gp)
             if verified is None:
                 return False
             pose, cov = verified
@@ -369,8 +378,12 @@ class Localizer:
                 break
         return out
 
-    def _verify_hypotheses(self, scan: PolarScan, gp) -> tuple[Pose2, np.ndarray] | None:
-        """Check each global hypothesis with the tracking matcher; the verified pose or None."""
+    def verify_hypotheses(self, scan: PolarScan, gp) -> tuple[Pose2, np.ndarray] | None:
+        """Check a global answer's hypotheses (`gp.pose`, then `gp.candidates`) with the tracking
+        matcher: (verified base_link pose in map, its 3x3 covariance) or None, with the account in
+        `last_verification`. Needs a matcher (any method but odometry_only) and a map source."""
+        if self.matcher is None or self.map_store is None:
+            raise BadInputError("hypothesis verification needs the tracking matcher and a map")
         base = self.confidence_baseline
         need = self.cfg.verify_min_confidence if math.isnan(base) else self.cfg.verify_ratio * base
         passed = []  # (confidence, base pose, covariance, hypothesis)
@@ -387,7 +400,8 @@ class Localizer:
             return None
         passed.sort(key=lambda t: -t[0])
         best = passed[0]
-        rivals = [t for t in passed[1:] if t[1].distance(best[1]) > self.cfg.verify_separation_m]
+        rivals = [t for t in passed[1:] if t[1].distance(best[1]) > self.cfg.verify_separation_m
+                  and t[0] >= self.cfg.verify_ambiguity_ratio * best[0]]
         if rivals:
             self.last_verification = (f"ambiguous: {len(rivals) + 1} places verified "
                                       f"(need confidence >= {need:.2f}): " + "; ".join(notes))
