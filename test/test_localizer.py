@@ -92,12 +92,13 @@ def test_kidnap_triggers_relocalization_and_recovery(world):
     errs = [r.pose.distance(k) for r, k in zip(results, kidnapped, strict=True)]
     assert max(errs[3:KIDNAP_AT]) < 0.3  # tracking before the kidnap
     assert errs[KIDNAP_AT - 1] < 0.3
-    # Detected and relocalized within 3 scans of the jump (the loss is declared and the verified
-    # global pose taken in the same scan when the matches fail at once).
+    # Detected and relocalized within 5 scans (1.25 s) of the jump: the loss is declared when the
+    # matches fail, and the place 60 m off the dead-reckoned track is taken once two verified
+    # answers >= 4 m of travel apart agree (LocalizerConfig.reloc_confirmations, reloc_spacing_m).
     relocs = [i for i, r in enumerate(results) if r.relocalized and i > 0]
-    assert relocs and KIDNAP_AT <= relocs[0] <= KIDNAP_AT + 2, relocs
+    assert relocs and KIDNAP_AT + 2 <= relocs[0] <= KIDNAP_AT + 4, relocs
     assert all(r.status == "tracking" for r in results[:KIDNAP_AT])  # no false loss before it
-    assert loc.relocalizations == 1 and gl.calls >= 2
+    assert loc.relocalizations == 1 and gl.calls >= 3  # the start, then two agreeing answers after the jump
     # Accurate right after the recovery and from then on; no loss left unrecovered.
     assert errs[relocs[0]] < 0.3
     assert max(errs[relocs[0]:]) < 1.0
@@ -150,7 +151,7 @@ def test_relocalization_uses_the_verified_candidate(world):
     loc.set_initial_pose(kidnapped[0], np.diag([0.25, 0.25, math.radians(1.0) ** 2]))
     results = run_drive(loc, world, kidnapped[:KIDNAP_AT + 6], odom, rng)
     relocs = [i for i, r in enumerate(results) if r.relocalized]
-    assert relocs and relocs[0] <= KIDNAP_AT + 2
+    assert relocs and relocs[0] <= KIDNAP_AT + 4
     assert results[relocs[0]].pose.distance(kidnapped[relocs[0]]) < 0.3  # the right place, not the best-ranked
     assert results[-1].status == "tracking" and results[-1].pose.distance(kidnapped[len(results) - 1]) < 0.5
 

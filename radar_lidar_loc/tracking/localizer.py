@@ -32,8 +32,18 @@ Per scan (`process`):
    comes within `verify_ambiguity_ratio` of its confidence (the answer is ambiguous); a confident
    but wrong global pose is thus refused. The initial pose from global localization goes through
    the same verification (`verify_hypotheses`, which the global_localizer node and
-   `rll eval place-recognition` also use). `recover_after` good matches in a row while lost also
-   end the loss (the track recovered by itself).
+   `rll eval place-recognition` also use). While lost the filter still holds the dead-reckoned
+   pose: a verified place inside its uncertainty (chi-square gate at `reloc_gate_probability` on
+   x, y) is taken at once; one outside it (a kidnap, or a look-alike place while the vehicle drives
+   where the map has nothing) only after `reloc_confirmations` verified answers in a row, taken at
+   least `reloc_spacing_m` of travel apart, agree with each other once carried forward by the
+   filter's motion (within `reloc_agree_m`, `reloc_agree_deg`). After a relocalization the
+   next `probation_scans` matches must keep a median confidence of `verify_ratio` x the baseline
+   of before, else the track is declared lost again. On a simulated campus drive through 1.5 min
+   of unmapped streets, single answers jumped the track 200-500 m to look-alike places 16 times,
+   and one wrong place was then tracked at confidence 0.2-0.35 (baseline 0.75) for 60 scans.
+   While lost, only matches of at least `verify_ratio` x the baseline update the filter, and
+   `recover_after` of them in a row end the loss (the track recovered by itself).
 """
 
 from __future__ import annotations
@@ -80,6 +90,10 @@ class LocalizerConfig:
     verify_candidates, verify_ratio, verify_min_confidence, verify_separation_m,
       verify_ambiguity_ratio: verification of global-localization hypotheses with the tracking
       matcher (see module docstring).
+    reloc_gate_probability, reloc_confirmations, reloc_spacing_m, reloc_agree_m, reloc_agree_deg,
+      probation_scans: while lost, a verified place outside the chi-square gate of the
+      dead-reckoned pose needs this many agreeing verified answers in a row; a relocalization is
+      undone when the following matches are weak (see module docstring).
     initial_std_m, initial_std_deg: covariance given to a pose from /initialpose without one.
     map_supersample, map_threshold: map windows are fetched at resolution / map_supersample and
       max-pooled, then cells above map_threshold become 1: the binary "any map cell under the
@@ -111,6 +125,12 @@ class LocalizerConfig:
     verify_separation_m: float = 10.0
     # A rival place as confident as the best within this ratio makes the answer ambiguous.
     verify_ambiguity_ratio: float = 0.8
+    reloc_gate_probability: float = 0.999
+    reloc_confirmations: int = 2
+    reloc_spacing_m: float = 4.0
+    probation_scans: int = 8
+    reloc_agree_m: float = 3.0
+    reloc_agree_deg: float = 5.0
     initial_std_m: float = 1.0
     initial_std_deg: float = 2.0
     map_supersample: int = 2
@@ -134,9 +154,15 @@ class LocalizerConfig:
         for name in ("weak_ratio", "verify_ratio", "verify_min_confidence"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise BadInputError(f"parameter '{name}' must be in [0, 1), got {getattr(self, name)}")
-        if min(self.baseline_scans, self.nis_window, self.recover_after, self.verify_candidates) < 1:
-            raise BadInputError("parameters 'baseline_scans', 'nis_window', 'recover_after', 'verify_candidates' "
-                                "must be >= 1")
+        if min(self.baseline_scans, self.nis_window, self.recover_after, self.verify_candidates,
+               self.reloc_confirmations) < 1:
+            raise BadInputError("parameters 'baseline_scans', 'nis_window', 'recover_after', 'verify_candidates', "
+                                "'reloc_confirmations' must be >= 1")
+        if self.reloc_spacing_m < 0 or self.probation_scans < 0:
+            raise BadInputError("parameters 'reloc_spacing_m' and 'probation_scans' must be >= 0")
+        if not 0.5 < self.reloc_gate_probability < 1.0 or self.reloc_agree_m <= 0 or self.reloc_agree_deg <= 0:
+            raise BadInputError("parameters 'reloc_gate_probability' in (0.5, 1), 'reloc_agree_m' > 0 and "
+                                "'reloc_agree_deg' > 0 are needed")
         if not 0.5 < self.nis_probability < 1.0 or self.verify_separation_m <= 0:
             raise BadInputError("parameters 'nis_probability' in (0.5, 1) and 'verify_separation_m' > 0 are needed")
 
@@ -230,6 +256,10 @@ class Localizer:
         self._nis: deque[float] = deque(maxlen=self.cfg.nis_window)
         self._nis_bound = float(chi2.ppf(self.cfg.nis_probability, 3 * self.cfg.nis_window)) / self.cfg.nis_window
         self.last_verification = ""  # plain-language account of the last hypothesis check
+        # While lost: (verified pose, filter pose then, agreeing answers so far) of a far answer.
+        self._pending_reloc: tuple[Pose2, Pose2, int] | None = None
+        # After a relocalization: (confidence needed, confidences of the matches since).
+        self._probation: tuple[float, list[float]] | None = None
         if self.matcher is not None:
             self.matcher.clear_map()
 
@@ -256,6 +286,8 @@ class Localizer:
             cov3 = np.diag([self.cfg.initial_std_m ** 2, self.cfg.initial_std_m ** 2,
                             math.radians(self.cfg.initial_std_deg) ** 2])
         self.ekf.initialize(pose, cov3)
+        self._pending_reloc = None
+        self._probation = None
         self._failures = 0
         self._successes = 0
         self._lost = False
@@ -297,7 +329,9 @@ class Localizer:
             self._successes = self._successes + 1 if ok else 0
             if update is not None:
                 self._nis.append(update.mahalanobis_sq)
-            if ok and not self._lost:
+            if self._probation is not None:
+                self._probation[1].append(match.confidence if match is not None else 0.0)
+            if ok and not self._lost and self._probation is None:
                 self._good_confidences.append(match.confidence)
             if self._lost and self._successes >= self.cfg.recover_after:
                 self._lost = False  # matches agree with the track again: recovered without a global fix
@@ -332,6 +366,12 @@ class Localizer:
 
     def _loss_check(self) -> str:
         """Why the track is lost now ("" = it is not)."""
+        if self._probation is not None and len(self._probation[1]) >= self.cfg.probation_scans:
+            need, confs = self._probation
+            self._probation = None
+            if float(np.median(confs)) < need:
+                return (f"relocalization not confirmed: median match confidence {np.median(confs):.2f} over "
+                        f"{len(confs)} scans < {need:.2f}")
         if self._failures >= self.cfg.lost_after_failures:
             return f"{self._failures} failed or weak matches in a row"
         if len(self._nis) == self.cfg.nis_window and float(np.mean(self._nis)) > self._nis_bound:
@@ -357,15 +397,47 @@ class Localizer:
         else:
             verified = self.verify_hypotheses(scan, gp)
             if verified is None:
+                self._pending_reloc = None
                 return False
             pose, cov = verified
+        if self.ekf.initialized and not self._confirmed(pose):
+            return False
         was_initialized = self.ekf.initialized
         velocity = self._velocity.copy()
+        base = self.confidence_baseline
         self.set_initial_pose(pose, cov)
         self._velocity = velocity  # the vehicle's motion is still known from odometry
         if was_initialized:
             self.relocalizations += 1
+            if self.cfg.probation_scans and not math.isnan(base):
+                self._probation = (self.cfg.verify_ratio * base, [])
         return True
+
+    def _confirmed(self, pose: Pose2) -> bool:
+        """While lost: may the track jump to the verified `pose`? (module docstring, step 6)"""
+        p = self.ekf.covariance[:2, :2]
+        d = np.array([pose.x - self.ekf.pose.x, pose.y - self.ekf.pose.y])
+        m2 = float(d @ np.linalg.solve(p + np.eye(2) * 1e-6, d))
+        if m2 <= chi2.ppf(self.cfg.reloc_gate_probability, 2):
+            self._pending_reloc = None
+            return True
+        count = 1
+        if self._pending_reloc is not None:
+            prev, track_then, n = self._pending_reloc
+            if track_then.distance(self.ekf.pose) < self.cfg.reloc_spacing_m:
+                return False  # too close to the last answer to be independent evidence: wait
+            carried = prev @ (track_then.inverse() @ self.ekf.pose)  # moved as the filter moved since
+            if (carried.distance(pose) <= self.cfg.reloc_agree_m
+                    and abs(wrap_angle(carried.yaw - pose.yaw)) <= math.radians(self.cfg.reloc_agree_deg)):
+                count = n + 1
+        if count >= self.cfg.reloc_confirmations:
+            self._pending_reloc = None
+            self.last_verification += f"; {_metres(d)} from the track, confirmed by {count} answers"
+            return True
+        self._pending_reloc = (pose, self.ekf.pose, count)
+        self.last_verification += (f"; {_metres(d)} from the track (outside its gate): {count} of "
+                                   f"{self.cfg.reloc_confirmations} agreeing answers")
+        return False
 
     def _hypotheses(self, gp) -> list[Pose2]:
         """The global answer and its other candidates, one per place, best first."""
@@ -467,7 +539,15 @@ class Localizer:
         base = self.confidence_baseline
         if not math.isnan(base) and match.confidence < self.cfg.weak_ratio * base:
             return match, None  # weak: a flatter posterior than this place gives (wrong place?)
+        if self._lost and not math.isnan(base) and match.confidence < self.cfg.verify_ratio * base:
+            # While lost the covariance is wide and the gate lets look-alike matches through: only a
+            # match as strong as a verified place may pull the dead-reckoned track (or end the loss).
+            return match, None
         return match, self.ekf.update(z, r)
+
+
+def _metres(d: np.ndarray) -> str:
+    return f"{float(np.hypot(d[0], d[1])):.1f} m"
 
 
 def pose_error(estimate: Pose2, truth: Pose2) -> tuple[float, float]:
