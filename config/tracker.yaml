@@ -25,6 +25,11 @@ tracker:
     localizer.lost_after_failures: 5        # failed matches in a row -> lost
     localizer.lost_position_std_m: 5.0      # position std above this -> lost
     localizer.relocalize_every: 2           # while lost: scans between global-localization attempts
+    localizer.verify_candidates: 10         # global hypotheses checked with the matcher (one per /global_localization/pose)
+    localizer.verify_ratio: 0.7             # a verified place needs confidence >= this x the running baseline
+    localizer.reloc_confirmations: 2        # while lost: agreeing answers needed for a place outside the dead-reckoning gate
+    localizer.reloc_spacing_m: 4.0          #   taken at least this far apart
+    localizer.probation_scans: 8            # after a relocalization: matches whose median confidence must hold up
     localizer.initial_std_m: 1.0            # /initialpose without covariance
     localizer.initial_std_deg: 2.0
     localizer.matcher.search_px: 12         # +-6 m at 0.5 m/px

@@ -30,8 +30,11 @@ def test_eval_tracking_on_short_simulated_drive(tmp_path):
     assert set(res["methods"]) == {"shared_embedding", "odometry_only", "handcrafted"}
     for m in res["methods"].values():
         assert set(m) == {"rmse_translation_m", "rmse_rotation_deg", "max_translation_error_m", "lost_frames",
-                          "relocalizations", "runtime_ms"}
+                          "relocalizations", "runtime_ms", "on_map"}
         assert set(m["runtime_ms"]) == {"median", "p95"}
+        # The query drive's frames within 20 m of the map drive's path: all but a few on this short drive.
+        assert 0.5 * res["frames"] <= m["on_map"]["frames"] <= res["frames_on_map"] <= res["frames"]
+        assert m["on_map"]["rmse_translation_m"] <= m["rmse_translation_m"] * 1.5 + 0.05
     lines = tum.read_text().splitlines()
     assert len(lines) == res["frames"] and len(lines[0].split()) == 8
     assert len((tmp_path / "est_ground_truth.tum").read_text().splitlines()) == res["frames"]

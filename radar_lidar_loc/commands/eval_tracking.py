@@ -8,6 +8,11 @@ estimate as TUM (`--tum`), the ground truth as TUM beside it (`<tum stem>_ground
 each baseline's TUM (`<tum stem>_<method><suffix>`), and `<json stem>_errors.png` (error over
 time) and `<json stem>_trajectory.png`. Frames without an estimate (before initialisation)
 count as lost frames; RMSEs are over the frames with an estimate.
+
+Query drives may leave the mapped streets (the simulator's query drive passes places the map
+drive never saw). Besides the whole-drive numbers, each method's `on_map` entry (an addition to
+contract 3) gives the RMSEs over the frames whose true position lies within `--on-map-m` (20 m)
+of the map drive's path (its keyframes), and the top-level `frames_on_map` counts them.
 """
 
 from __future__ import annotations
@@ -36,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--methods", nargs="+", default=["shared_embedding", "odometry_only", "handcrafted"],
                         help="methods to run (the first is the one written to --tum)")
     parser.add_argument("--max-frames", type=int, default=0, help="stop after this many frames (0 = all)")
+    parser.add_argument("--on-map-m", type=float, default=20.0,
+                        help="frames within this distance (m) of the map drive's path count as on the map")
     parser.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
 
@@ -120,8 +127,14 @@ def run(args: argparse.Namespace) -> int:
     name = Path(args.query).resolve().name
     if "world" in prov and "seed" in prov:  # simulated: say which world and drive
         name = f"{prov['world']}-seed{prov['seed']}-{prov.get('role', name)}"
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(store.keyframe_data().poses[:, :2])
+    on_map_stamps = {int(t) for t, d in zip(gt_stamps, tree.query(gt_arr[:, :2])[0], strict=True)
+                     if d <= args.on_map_m}
     result = {"sequence": name,
-              "frames": len(gt_poses), "distance_m": round(path_length(gt_arr), 2), "methods": {}}
+              "frames": len(gt_poses), "distance_m": round(path_length(gt_arr), 2),
+              "frames_on_map": len(on_map_stamps), "methods": {}}
     series, trajs = {}, {}
     t0 = gt_stamps[0]
     for m in args.methods:
@@ -135,6 +148,9 @@ def run(args: argparse.Namespace) -> int:
             "lost_frames": int(rec["lost"]), "relocalizations": int(loc.relocalizations),
             "runtime_ms": runtime_summary(rec["ms"]),
         }
+        on = np.array([int(t) in on_map_stamps for t in rec["stamp"]], dtype=bool)
+        result["methods"][m]["on_map"] = {"frames": int(on.sum()), "rmse_translation_m": round(rmse(et[on]), 4),
+                                          "rmse_rotation_deg": round(rmse(er[on]), 4)}
         series[m] = ((np.asarray(rec["stamp"]) - t0) * 1e-9, et, er)
         trajs[m] = est
     args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -149,10 +165,11 @@ def run(args: argparse.Namespace) -> int:
     tmp = args.json.with_name(args.json.name + ".tmp")
     tmp.write_text(json.dumps(result, indent=2))
     os.replace(tmp, args.json)
-    print(f"{'method':<18} {'RMSE m':>8} {'RMSE deg':>9} {'max m':>8} {'lost':>6} {'reloc':>6} {'ms med':>7}",
-          file=sys.stderr)
+    print(f"{'method':<18} {'RMSE m':>8} {'RMSE deg':>9} {'max m':>8} {'lost':>6} {'reloc':>6} {'ms med':>7}"
+          f"   on the map ({result['frames_on_map']} of {result['frames']} frames): RMSE m / deg", file=sys.stderr)
     for m, r in result["methods"].items():
         print(f"{m:<18} {r['rmse_translation_m']:>8.3f} {r['rmse_rotation_deg']:>9.3f} "
               f"{r['max_translation_error_m']:>8.2f} {r['lost_frames']:>6} {r['relocalizations']:>6} "
-              f"{r['runtime_ms']['median']:>7.1f}", file=sys.stderr)
+              f"{r['runtime_ms']['median']:>7.1f}   {r['on_map']['rmse_translation_m']:.3f} / "
+              f"{r['on_map']['rmse_rotation_deg']:.3f}", file=sys.stderr)
     return 0
