@@ -172,6 +172,7 @@ def run(args: argparse.Namespace) -> int:
     cache_dir = args.cache or Path(tempfile.gettempdir()) / "rll_place_recognition_cache"
     cache_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
+    git_commit = _git_commit()  # the code that trains, not what HEAD is when training ends
     worlds = [(p, s) for p in cfg.presets for s in cfg.train_seeds]
     worlds += [w for w in args.extra_worlds if w not in worlds]
     jobs = [(p, s, cfg.routes_per_world) for p, s in worlds] + [(p, cfg.val_seed, cfg.val_routes_per_world)
@@ -192,7 +193,7 @@ def run(args: argparse.Namespace) -> int:
     command = "rll " + " ".join(sys.argv[1:]) if Path(sys.argv[0]).name in ("rll", "cli.py") else " ".join(sys.argv)
     record = {
         "command": command,
-        "git_commit": _git_commit(),
+        "git_commit": git_commit,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "training_seconds": round(t_total, 1),
         "sample_seconds": round(t_samples, 1),

@@ -109,10 +109,11 @@ def run(args: argparse.Namespace) -> int:
     def bar_factory(total, desc):
         return tqdm(total=total, desc=desc, unit="batch")
 
+    git_head = _git_head()  # the code that trains, not what HEAD is when training ends
     history = train(net, train_set, val_set, cfg, bar_factory, log=lambda m: print(m, file=sys.stderr))
     record = {
         "command": "rll train tracking " + " ".join(sys.argv[3:] if sys.argv[1:3] == ["train", "tracking"] else sys.argv[1:]),
-        "git_head": _git_head(),
+        "git_head": git_head,
         "config": config_to_dict(cfg),
         "init": str(args.init) if args.init else None,
         "train_seeds": list(cfg.train_seeds),

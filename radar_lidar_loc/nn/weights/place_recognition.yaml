@@ -1,9 +1,12 @@
-command: rll train place-recognition --out /tmp/pr_train4/place_recognition.pt --seeds
-  1-4 --routes-per-world 2 --epochs 12 --cache /tmp/rll_pr_cache --force
-git_commit: 7681ec6bb663f14d760722c16fd02ccfb739bf03
-created: 2026-12-13T04:20:44+0000
-training_seconds: 1016.2
-sample_seconds: 78.4
+command: rll train place-recognition --out /tmp/pr6/place_recognition.pt --seeds 1-6
+  --extra-worlds urban:7-10 --routes-per-world 2 --epochs 14 --cache /tmp/pr_cache
+  --force
+git_commit: 5794886c82fccf7d4a4ac24a84c1af09306bc758
+note: git_commit was read when training ended (fixed since); training started at 429abef, and the
+  training, simulator and network code is the same in both commits.
+created: 2026-12-15T05:19:09+0000
+training_seconds: 2200.2
+sample_seconds: 469.8
 train_worlds:
 - preset: urban
   seed: 1
@@ -13,6 +16,10 @@ train_worlds:
   seed: 3
 - preset: urban
   seed: 4
+- preset: urban
+  seed: 5
+- preset: urban
+  seed: 6
 - preset: riverside
   seed: 1
 - preset: riverside
@@ -21,6 +28,10 @@ train_worlds:
   seed: 3
 - preset: riverside
   seed: 4
+- preset: riverside
+  seed: 5
+- preset: riverside
+  seed: 6
 - preset: campus
   seed: 1
 - preset: campus
@@ -29,6 +40,18 @@ train_worlds:
   seed: 3
 - preset: campus
   seed: 4
+- preset: campus
+  seed: 5
+- preset: campus
+  seed: 6
+- preset: urban
+  seed: 7
+- preset: urban
+  seed: 8
+- preset: urban
+  seed: 9
+- preset: urban
+  seed: 10
 validation_worlds:
 - preset: urban
   seed: 900
@@ -47,10 +70,12 @@ config:
   - 2
   - 3
   - 4
+  - 5
+  - 6
   val_seed: 900
   routes_per_world: 2
   val_routes_per_world: 1
-  epochs: 12
+  epochs: 14
   batch_places: 16
   routes_per_batch: 2
   lr: 0.002
@@ -81,88 +106,102 @@ config:
     radar_range_bins: 1900
 epochs:
 - epoch: 1
-  loss: 0.35247
+  loss: 0.34686
   val_recall_at_1:
-    R2L: 47.31
+    R2L: 49.46
     L2L: 100.0
-    R2R: 91.4
-  seconds: 57.8
+    R2R: 87.1
+  seconds: 115.9
 - epoch: 2
-  loss: 0.30817
+  loss: 0.30965
   val_recall_at_1:
-    R2L: 50.54
+    R2L: 52.69
     L2L: 100.0
     R2R: 88.17
-  seconds: 70.4
+  seconds: 117.0
 - epoch: 3
-  loss: 0.29577
+  loss: 0.29584
   val_recall_at_1:
-    R2L: 48.39
-    L2L: 100.0
-    R2R: 90.32
-  seconds: 71.8
+    R2L: 60.22
+    L2L: 98.92
+    R2R: 86.02
+  seconds: 116.2
 - epoch: 4
-  loss: 0.28232
+  loss: 0.28177
   val_recall_at_1:
-    R2L: 48.39
+    R2L: 65.59
     L2L: 100.0
-    R2R: 90.32
-  seconds: 112.3
+    R2R: 89.25
+  seconds: 193.9
 - epoch: 5
-  loss: 0.27296
-  val_recall_at_1:
-    R2L: 47.31
-    L2L: 100.0
-    R2R: 89.25
-  seconds: 76.3
-- epoch: 6
-  loss: 0.26528
-  val_recall_at_1:
-    R2L: 61.29
-    L2L: 100.0
-    R2R: 92.47
-  seconds: 82.3
-- epoch: 7
-  loss: 0.26034
-  val_recall_at_1:
-    R2L: 58.06
-    L2L: 100.0
-    R2R: 89.25
-  seconds: 72.1
-- epoch: 8
-  loss: 0.25125
-  val_recall_at_1:
-    R2L: 54.84
-    L2L: 100.0
-    R2R: 87.1
-  seconds: 85.7
-- epoch: 9
-  loss: 0.24771
-  val_recall_at_1:
-    R2L: 61.29
-    L2L: 100.0
-    R2R: 87.1
-  seconds: 109.3
-- epoch: 10
-  loss: 0.24341
-  val_recall_at_1:
-    R2L: 59.14
-    L2L: 100.0
-    R2R: 91.4
-  seconds: 65.9
-- epoch: 11
-  loss: 0.23689
+  loss: 0.2736
   val_recall_at_1:
     R2L: 62.37
     L2L: 100.0
-    R2R: 90.32
-  seconds: 64.4
-- epoch: 12
-  loss: 0.23552
+    R2R: 87.1
+  seconds: 118.0
+- epoch: 6
+  loss: 0.26529
+  val_recall_at_1:
+    R2L: 62.37
+    L2L: 98.92
+    R2R: 88.17
+  seconds: 118.5
+- epoch: 7
+  loss: 0.25625
+  val_recall_at_1:
+    R2L: 69.89
+    L2L: 100.0
+    R2R: 91.4
+  seconds: 115.7
+- epoch: 8
+  loss: 0.25079
   val_recall_at_1:
     R2L: 67.74
     L2L: 100.0
-    R2R: 89.25
-  seconds: 67.0
+    R2R: 90.32
+  seconds: 118.2
+- epoch: 9
+  loss: 0.24481
+  val_recall_at_1:
+    R2L: 69.89
+    L2L: 100.0
+    R2R: 92.47
+  seconds: 123.1
+- epoch: 10
+  loss: 0.24332
+  val_recall_at_1:
+    R2L: 67.74
+    L2L: 100.0
+    R2R: 91.4
+  seconds: 123.5
+- epoch: 11
+  loss: 0.23456
+  val_recall_at_1:
+    R2L: 70.97
+    L2L: 100.0
+    R2R: 91.4
+  seconds: 114.6
+- epoch: 12
+  loss: 0.23032
+  val_recall_at_1:
+    R2L: 70.97
+    L2L: 100.0
+    R2R: 92.47
+  seconds: 117.5
+- epoch: 13
+  loss: 0.22693
+  val_recall_at_1:
+    R2L: 67.74
+    L2L: 100.0
+    R2R: 91.4
+  seconds: 118.1
+- epoch: 14
+  loss: 0.22619
+  val_recall_at_1:
+    R2L: 68.82
+    L2L: 100.0
+    R2R: 90.32
+  seconds: 117.5
 torch_threads: 1
-weights_sha256_16: 905594a7aeb43b26
+weights_sha256_16: 6b49877184f25bbc
