@@ -15,7 +15,8 @@ tracker:
     base_to_radar_y: 0.0
     base_to_radar_yaw: 0.0
     publish_tf: false             # map -> odom TF (needs tf2_ros)
-    global_pose_max_age_s: 2.0    # a /global_localization/pose older than this (vs the scan) is not used
+    global_pose_max_age_s: 2.0    # a /global_localization/pose older than this (vs the scan) is not used ...
+    global_pose_max_carry_s: 15.0 # ... unless odometry carries it to the scan: then up to this
     global_localizer_service: /global_localizer/relocalize   # called while lost
     odom_wait_s: 0.3              # wall s a scan waits for the /odom message after its stamp (then extrapolates)
     localizer.method: shared_embedding      # shared_embedding | handcrafted | odometry_only

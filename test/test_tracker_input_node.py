@@ -49,3 +49,34 @@ def test_tracker_refuses_bad_parameter_at_start(ros_env, processes):
     assert p.returncode == 1
     assert "radar layout 'velodyne' is unknown" in out
     assert sys.executable
+
+
+def test_global_pose_is_carried_by_odometry_or_refused_when_too_old():
+    """A verified global pose arrives seconds after its scan: odometry carries it to the newer scan;
+    without odometry it is too old after `max_age_s`."""
+    import math
+
+    import numpy as np
+
+    from radar_lidar_loc.geometry import Pose2
+    from radar_lidar_loc.ros.tracker_node import TopicGlobalLocalizer
+
+    def odom_at(stamp_ns):  # driving straight at 10 m/s along odom x
+        return Pose2(10.0 * stamp_ns * 1e-9, 0.0, 0.0)
+
+    carried = TopicGlobalLocalizer(2.0, odom_at, 15.0)
+    carried.offer(1_000_000_000, Pose2(100.0, 50.0, math.pi / 2), np.eye(3))
+    carried.scan_stamp_ns = 5_500_000_000  # 4.5 s later
+    gp = carried.localize(None)
+    assert gp.confident and abs(gp.pose.x - 100.0) < 1e-9 and abs(gp.pose.y - 95.0) < 1e-9  # 45 m along its heading
+    assert not carried.localize(None).confident  # used once only
+
+    blind = TopicGlobalLocalizer(2.0, lambda _stamp: None, 15.0)
+    blind.offer(1_000_000_000, Pose2(100.0, 50.0, 0.0), np.eye(3))
+    blind.scan_stamp_ns = 5_500_000_000
+    gp = blind.localize(None)
+    assert not gp.confident and "too old" in gp.reason
+    carried.offer(1_000_000_000, Pose2(100.0, 50.0, 0.0), np.eye(3))
+    carried.used_stamp = None
+    carried.scan_stamp_ns = 20_000_000_000  # 19 s: beyond max_carry_s
+    assert "too old" in carried.localize(None).reason

@@ -18,8 +18,11 @@ Subscribes
   localizer's answer for the scan of its stamp; carried to the current scan by odometry, used
   to start and, while lost, to relocalize (the `Localizer` verifies it with the tracking matcher
   before accepting it). A scan that found no initial pose is kept, and tracked again as soon as
-  the global pose for it arrives (so the first scan gets a pose, as offline). While lost, the node
-  calls `global_localizer_service` every `localizer.relocalize_every` scans.
+  the global pose for it arrives (so the first scan gets a pose, as offline). A global pose is
+  used up to `global_pose_max_age_s` after its stamp, or up to `global_pose_max_carry_s` when
+  odometry carries it to the scan (the global localizer's verification takes 0.5-5 s). While lost,
+  and while waiting for an initial pose after a global pose could not be used, the node calls
+  `global_localizer_service` every `localizer.relocalize_every` scans.
 - `/map/local` (`nav_msgs/OccupancyGrid`, transient_local): the map around the vehicle (or
   `map_dir` to read a map store directly).
 Publishes `/radar_pose` (`PoseWithCovarianceStamped`, frame `map`, reliable), `/radar_odom`
@@ -89,6 +92,7 @@ class TrackerNodeConfig:
     base_to_radar_yaw: float = 0.0
     publish_tf: bool = False
     global_pose_max_age_s: float = 2.0
+    global_pose_max_carry_s: float = 15.0
     global_localizer_service: str = "/global_localizer/relocalize"
     odom_wait_s: float = 0.3
 
@@ -97,8 +101,9 @@ class TrackerNodeConfig:
             raise BadInputError(f"parameter 'odom_wait_s' must be > 0, got {self.odom_wait_s}")
         if self.time_jump_threshold_s <= 0:
             raise BadInputError(f"parameter 'time_jump_threshold_s' must be > 0, got {self.time_jump_threshold_s}")
-        if self.global_pose_max_age_s <= 0:
-            raise BadInputError(f"parameter 'global_pose_max_age_s' must be > 0, got {self.global_pose_max_age_s}")
+        if not 0 < self.global_pose_max_age_s <= self.global_pose_max_carry_s:
+            raise BadInputError("parameters 'global_pose_max_age_s' > 0 and 'global_pose_max_carry_s' >= it are needed, "
+                                f"got {self.global_pose_max_age_s} and {self.global_pose_max_carry_s}")
         if not all(math.isfinite(v) for v in (self.base_to_radar_x, self.base_to_radar_y, self.base_to_radar_yaw)):
             raise BadInputError("parameters 'base_to_radar_*' must be finite")
 
@@ -107,13 +112,15 @@ class TopicGlobalLocalizer:
     """The `Localizer`'s global localizer, fed by `/global_localization/pose` messages.
 
     `localize` hands out the newest pose not used before, if it is no older than `max_age_s`
-    relative to the scan (the global localizer node answers a scan we also see). The pose is of
-    base_link at the global pose's stamp; `odom_at(stamp_ns) -> Pose2 | None` (odometry) carries
-    it to the scan's stamp when both are known.
+    relative to the scan (the global localizer node answers a scan we also see), or `max_carry_s`
+    when odometry carries it. The pose is of base_link at the global pose's stamp;
+    `odom_at(stamp_ns) -> Pose2 | None` (odometry) carries it to the scan's stamp when both are
+    known.
     """
 
-    def __init__(self, max_age_s: float, odom_at=None) -> None:
+    def __init__(self, max_age_s: float, odom_at=None, max_carry_s: float | None = None) -> None:
         self.max_age_ns = int(max_age_s * 1e9)
+        self.max_carry_ns = int((max_carry_s if max_carry_s is not None else max_age_s) * 1e9)
         self.latest: tuple[int, Pose2, np.ndarray] | None = None
         self.used_stamp: int | None = None
         self.scan_stamp_ns = 0
@@ -130,13 +137,17 @@ class TopicGlobalLocalizer:
         stamp, pose, cov = self.latest
         if stamp == self.used_stamp:
             return GlobalPose(pose, cov, math.inf, False, "the latest global pose was used already")
-        if abs(self.scan_stamp_ns - stamp) > self.max_age_ns:
-            return GlobalPose(pose, cov, math.inf, False, "the latest global pose is too old")
-        self.used_stamp = stamp
+        age = abs(self.scan_stamp_ns - stamp)
+        carry = None
         if self.odom_at is not None and stamp != self.scan_stamp_ns:
             o_g, o_s = self.odom_at(stamp), self.odom_at(self.scan_stamp_ns)
             if o_g is not None and o_s is not None:
-                pose = pose @ (o_g.inverse() @ o_s)
+                carry = o_g.inverse() @ o_s
+        if age > (self.max_carry_ns if carry is not None else self.max_age_ns):
+            return GlobalPose(pose, cov, math.inf, False, f"the latest global pose is too old ({age * 1e-9:.1f} s)")
+        self.used_stamp = stamp
+        if carry is not None:
+            pose = pose @ carry
         return GlobalPose(pose, cov, 0.0, True, "from /global_localization/pose")
 
 
@@ -157,7 +168,8 @@ class TrackerNode:
         self.diag.status(DiagnosticsReporter.WARN, "waiting for radar scans")
         self._last_stamp_ns: int | None = None
         self.base_to_radar = Pose2(self.cfg.base_to_radar_x, self.cfg.base_to_radar_y, self.cfg.base_to_radar_yaw)
-        self.global_source = TopicGlobalLocalizer(self.cfg.global_pose_max_age_s, self._odom_at)
+        self.global_source = TopicGlobalLocalizer(self.cfg.global_pose_max_age_s, self._odom_at,
+                                                  self.cfg.global_pose_max_carry_s)
         map_source = None
         if self.cfg.map_dir:
             from radar_lidar_loc.mapping.store import MapStore
@@ -358,6 +370,8 @@ class TrackerNode:
             return
         if res is None:
             self._awaiting_pose = (stamp_ns, scan, stamp_msg)
+            if self.global_source.latest is not None:
+                self._ask_global_localizer()  # a global pose came but could not be used: ask for a new one
             self.diag.status(DiagnosticsReporter.WARN, "waiting for an initial pose (/initialpose or global localization)")
             self.log.warn("wait-pose", "tracker: waiting for an initial pose (/initialpose or /global_localization/pose)")
             return
@@ -372,7 +386,8 @@ class TrackerNode:
         self._report(res)
 
     def _ask_global_localizer(self) -> None:
-        """While lost: ask the global localizer node for a pose every `relocalize_every` scans."""
+        """While lost (or without a usable initial pose): ask the global localizer node for a pose
+        every `relocalize_every` scans."""
         self._scans_since_reloc_call += 1
         busy = self._reloc_future is not None and not self._reloc_future.done()
         if busy or self._scans_since_reloc_call < self.cfg.localizer.relocalize_every:
