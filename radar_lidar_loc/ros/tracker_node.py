@@ -76,7 +76,10 @@ from radar_lidar_loc.tracking.occupancy_window import OccupancyGridMap
 # Deep best-effort queue (matches reliable and best-effort publishers): ~5 s of 20 Hz odometry, so
 # no message is dropped while a scan is being tracked.
 ODOM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
-ODOM_MAX_GAP_NS = 500_000_000  # odometry further than this from a scan's stamp is not used
+# Odometry further than this from a scan's stamp is not used (it is extrapolated up to this far:
+# under load the player's and the driver's odometry arrive late, and a scan tracked without
+# odometry after a gap of 1-2 s is predicted metres off).
+ODOM_MAX_GAP_NS = 1_000_000_000
 
 
 @dataclass
@@ -94,9 +97,12 @@ class TrackerNodeConfig:
     global_pose_max_age_s: float = 2.0
     global_pose_max_carry_s: float = 15.0
     global_localizer_service: str = "/global_localizer/relocalize"
+    relocalize_min_interval_s: float = 2.0
     odom_wait_s: float = 0.3
 
     def __post_init__(self) -> None:
+        if self.relocalize_min_interval_s < 0:
+            raise BadInputError(f"parameter 'relocalize_min_interval_s' must be >= 0, got {self.relocalize_min_interval_s}")
         if self.odom_wait_s <= 0:
             raise BadInputError(f"parameter 'odom_wait_s' must be > 0, got {self.odom_wait_s}")
         if self.time_jump_threshold_s <= 0:
@@ -183,6 +189,8 @@ class TrackerNode:
         self._awaiting_pose: tuple[int, PolarScan, object] | None = None
         self._reloc_future = None
         self._scans_since_reloc_call = 0
+        self._last_reloc_call = -math.inf  # monotonic s
+        self._last_status = ""
         self._tf = self._make_tf_broadcaster() if self.cfg.publish_tf else None
         self.pose_pub = self.node.create_publisher(PoseWithCovarianceStamped, "/radar_pose", reliable_qos(10))
         self.odom_pub = self.node.create_publisher(Odometry, "/radar_odom", reliable_qos(10))
@@ -392,11 +400,16 @@ class TrackerNode:
         busy = self._reloc_future is not None and not self._reloc_future.done()
         if busy or self._scans_since_reloc_call < self.cfg.localizer.relocalize_every:
             return
+        # Each request costs the global localizer a verification (0.5-5 s of CPU on 2 cores): back
+        # to back they starve this node on a small machine.
+        if time.monotonic() - self._last_reloc_call < self.cfg.relocalize_min_interval_s:
+            return
         if not self._gl_client.service_is_ready():
             self.log.warn("reloc-service", f"lost, and {self.cfg.global_localizer_service} is not available: "
                                            "publish /initialpose or start the global_localizer node")
             return
         self._scans_since_reloc_call = 0
+        self._last_reloc_call = time.monotonic()
         self._reloc_future = self._gl_client.call_async(Trigger.Request())
         self.diag.count("relocalization_requests")
 
@@ -455,6 +468,18 @@ class TrackerNode:
             d.status(DiagnosticsReporter.WARN, "lost: waiting for global localization to relocalize")
         else:
             d.status(DiagnosticsReporter.OK, "tracking")
+        # State changes in the log (the diagnostics carry the details).
+        p = res.pose
+        where = f"x {p.x:.1f} y {p.y:.1f} yaw {math.degrees(p.yaw):.1f} deg"
+        if res.relocalized:
+            self.node.get_logger().info(f"tracker: (re)initialised from global localization at {where}; "
+                                        f"{self.localizer.last_verification[:300]}")
+        elif res.status != self._last_status:
+            if res.status == STATUS_LOST:
+                self.node.get_logger().warning(f"tracker: track lost at {where}: {res.loss_reason}")
+            elif self._last_status == STATUS_LOST:
+                self.node.get_logger().info(f"tracker: track recovered at {where}")
+        self._last_status = res.status
 
     # ------------------------------------------------------------------ checks
     def _check_stamp(self, msg) -> int:
