@@ -18,7 +18,7 @@ tracker:
     global_pose_max_age_s: 2.0    # a /global_localization/pose older than this (vs the scan) is not used ...
     global_pose_max_carry_s: 15.0 # ... unless odometry carries it to the scan: then up to this
     global_localizer_service: /global_localizer/relocalize   # called while lost
-    relocalize_min_interval_s: 2.0   # at most one request per this many wall seconds (each costs a verification)
+    relocalize_min_interval_s: 2.0   # wall s between an answer and the next request (each costs a verification)
     odom_wait_s: 0.3              # wall s a scan waits for the /odom message after its stamp (then extrapolates)
     localizer.method: shared_embedding      # shared_embedding | handcrafted | odometry_only
     localizer.weights: ""                   # "" = shipped radar_lidar_loc/nn/weights/tracking.pt

@@ -97,7 +97,7 @@ class TrackerNodeConfig:
     global_pose_max_age_s: float = 2.0
     global_pose_max_carry_s: float = 15.0
     global_localizer_service: str = "/global_localizer/relocalize"
-    relocalize_min_interval_s: float = 2.0
+    relocalize_min_interval_s: float = 2.0  # wall s between an answer and the next request
     odom_wait_s: float = 0.3
 
     def __post_init__(self) -> None:
@@ -189,7 +189,7 @@ class TrackerNode:
         self._awaiting_pose: tuple[int, PolarScan, object] | None = None
         self._reloc_future = None
         self._scans_since_reloc_call = 0
-        self._last_reloc_call = -math.inf  # monotonic s
+        self._reloc_answered: float | None = None  # monotonic s when the last request was seen answered
         self._last_status = ""
         self._tf = self._make_tf_broadcaster() if self.cfg.publish_tf else None
         self.pose_pub = self.node.create_publisher(PoseWithCovarianceStamped, "/radar_pose", reliable_qos(10))
@@ -400,16 +400,19 @@ class TrackerNode:
         busy = self._reloc_future is not None and not self._reloc_future.done()
         if busy or self._scans_since_reloc_call < self.cfg.localizer.relocalize_every:
             return
+        now = time.monotonic()
+        if self._reloc_future is not None and self._reloc_answered is None:
+            self._reloc_answered = now  # first seen done now
         # Each request costs the global localizer a verification (0.5-5 s of CPU on 2 cores): back
-        # to back they starve this node on a small machine.
-        if time.monotonic() - self._last_reloc_call < self.cfg.relocalize_min_interval_s:
+        # to back they starve this node on a small machine, so it gets a rest after each answer.
+        if self._reloc_answered is not None and now - self._reloc_answered < self.cfg.relocalize_min_interval_s:
             return
         if not self._gl_client.service_is_ready():
             self.log.warn("reloc-service", f"lost, and {self.cfg.global_localizer_service} is not available: "
                                            "publish /initialpose or start the global_localizer node")
             return
         self._scans_since_reloc_call = 0
-        self._last_reloc_call = time.monotonic()
+        self._reloc_answered = None
         self._reloc_future = self._gl_client.call_async(Trigger.Request())
         self.diag.count("relocalization_requests")
 
