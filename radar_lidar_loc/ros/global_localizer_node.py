@@ -102,6 +102,7 @@ class GlobalLocalizerNode:
             verifier = Localizer(store, LocalizerConfig(weights=self.cfg.tracking_weights,
                                                         verify_candidates=self.cfg.verify_candidates),
                                  base_to_radar=self.base_to_radar)
+            verifier.warm_up()
         self.localizer = GlobalLocalizer(store, self.cfg.weights or None, self.cfg.localizer, verifier)
         self.log = ThrottledLog(self.node, 5.0)
         self.diag = DiagnosticsReporter(self.node, "global localization")

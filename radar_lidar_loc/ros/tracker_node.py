@@ -182,6 +182,7 @@ class TrackerNode:
 
             map_source = MapStore(self.cfg.map_dir)
         self.localizer = Localizer(map_source, self.cfg.localizer, self.global_source, base_to_radar=self.base_to_radar)
+        self.localizer.warm_up()
         self._odom: deque[tuple[int, Pose2]] = deque(maxlen=400)
         # A scan waiting for the odometry that brackets its stamp: (stamp, scan, header stamp, wall s).
         self._pending: tuple[int, PolarScan, object, float] | None = None

@@ -263,6 +263,16 @@ class Localizer:
         if self.matcher is not None:
             self.matcher.clear_map()
 
+    def warm_up(self) -> None:
+        """Run the matcher's network once at each image size it will see, so the first real scan
+        does not pay torch's first-call optimisation (seconds on a loaded 2-core machine)."""
+        if self.matcher is None:
+            return
+        cfg = self.cfg.matcher
+        for size, kind in ((cfg.radar_px, "radar"), (cfg.anchor_px, "map")):
+            for _ in range(2):
+                self.matcher.embedder.embed(np.zeros((size, size), np.float32), kind)
+
     def set_map_source(self, map_store) -> None:
         """Replace the map (e.g. a new /map/local window); the embedded window is refreshed."""
         self.map_store = map_store
