@@ -264,8 +264,8 @@ class Localizer:
             self.matcher.clear_map()
 
     def warm_up(self) -> None:
-        """Run the matcher's network once at each image size it will see, so the first real scan
-        does not pay torch's first-call optimisation (seconds on a loaded 2-core machine)."""
+        """Run the matcher's network at each image size it will see, so the first real scan does
+        not pay torch's first-call set-up (~0.15 s on this 2-core machine, quiet)."""
         if self.matcher is None:
             return
         cfg = self.cfg.matcher
