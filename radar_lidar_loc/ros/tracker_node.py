@@ -183,7 +183,10 @@ class TrackerNode:
             map_source = MapStore(self.cfg.map_dir)
         self.localizer = Localizer(map_source, self.cfg.localizer, self.global_source, base_to_radar=self.base_to_radar)
         self.localizer.warm_up()
-        self._odom: deque[tuple[int, Pose2]] = deque(maxlen=400)
+        # Odometry history by time, not count: a global pose up to global_pose_max_carry_s old is
+        # carried by it whatever the driver's rate (the cap only bounds memory).
+        self._odom: deque[tuple[int, Pose2]] = deque(maxlen=100_000)
+        self._odom_keep_ns = int((self.cfg.global_pose_max_carry_s + 1.0) * 1e9) + ODOM_MAX_GAP_NS
         # A scan waiting for the odometry that brackets its stamp: (stamp, scan, header stamp, wall s).
         self._pending: tuple[int, PolarScan, object, float] | None = None
         # The last scan that found no initial pose, tracked again when its global pose arrives.
@@ -257,6 +260,8 @@ class TrackerNode:
         if self._odom and stamp < self._odom[-1][0]:
             self._odom.clear()  # time jump: old odometry is of no use
         self._odom.append((stamp, Pose2(p.x, p.y, quaternion_to_yaw(o.x, o.y, o.z, o.w))))
+        while stamp - self._odom[0][0] > self._odom_keep_ns:
+            self._odom.popleft()
         if self._pending is not None and stamp >= self._pending[0]:
             self._flush_pending()  # the scan's stamp is bracketed now: interpolate, as offline
 
@@ -280,7 +285,7 @@ class TrackerNode:
     def _odom_at(self, stamp_ns: int) -> Pose2 | None:
         """Odometry pose at a scan stamp: interpolated, or extrapolated at constant velocity from
         the last two messages when the scan is newer (messages of two topics arrive in any order);
-        None when odometry is missing or more than 0.5 s away from the stamp."""
+        None when odometry is missing or more than ODOM_MAX_GAP_NS away from the stamp."""
         if len(self._odom) < 2:
             return None
         (s0, p0), (s1, p1) = self._odom[-2], self._odom[-1]
@@ -294,10 +299,17 @@ class TrackerNode:
         first = self._odom[0][0]
         if stamp_ns < first - ODOM_MAX_GAP_NS:
             return None
+        if stamp_ns <= first:
+            return self._odom[0][1]
+        # The bracketing pair, searched from the newest end (scans and carried poses are recent):
+        # per scan this costs a few steps, not a pass over the whole history.
+        j = len(self._odom) - 2
+        while self._odom[j][0] > stamp_ns:
+            j -= 1
+        (sa, pa), (sb, pb) = self._odom[j], self._odom[j + 1]
         # Relative times, as the session reader: float64 cannot hold UNIX nanoseconds exactly.
-        rel = np.array([s - first for s, _ in self._odom], dtype=np.float64)
-        poses = np.array([p.as_array() for _, p in self._odom])
-        return Pose2.from_array(interpolate_poses(rel, poses, np.array([float(stamp_ns - first)]))[0])
+        return Pose2.from_array(interpolate_poses(np.array([0.0, float(sb - sa)]), np.array([pa.as_array(), pb.as_array()]),
+                                                  np.array([float(stamp_ns - sa)]))[0])
 
     def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
         try:
