@@ -130,6 +130,7 @@ def _embedding(model, db_desc: np.ndarray, q_imgs: np.ndarray) -> tuple[np.ndarr
 
 def _verification(store, session, args, db_xy: np.ndarray) -> dict:
     """R2L with verification on every `args.verify_every`-th radar query (module docstring)."""
+    from scipy.spatial import cKDTree
     from tqdm import tqdm
 
     from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer
@@ -139,6 +140,7 @@ def _verification(store, session, args, db_xy: np.ndarray) -> dict:
     cfg = LocalizerConfig(weights=str(args.tracking_weights or ""))
     gl = GlobalLocalizer(store, args.weights, verifier=Localizer(store, cfg, base_to_radar=e))
     th = args.threshold
+    db_tree = cKDTree(db_xy)
     hits = answered = n = 0
     ms = []
     frames = session.radar_frames()
@@ -146,7 +148,7 @@ def _verification(store, session, args, db_xy: np.ndarray) -> dict:
         if i % args.verify_every or frame.gt is None:
             continue
         pr = frame.gt @ e
-        if _nearest_db_distance(np.array([[pr.x, pr.y]]), db_xy)[0] > th:
+        if db_tree.query((pr.x, pr.y))[0] > th:
             continue  # no keyframe within the threshold: left out, as for the other rows
         gp = gl.localize(frame.scan, e)
         n += 1
