@@ -122,3 +122,31 @@ def test_simulate_refuses_non_empty_output(tmp_path, capsys):
     (out / "x").write_text("keep")
     assert rll(["simulate", "--world", "urban", "--length-m", "10", "--out", str(out)]) == 2
     assert "not empty" in capsys.readouterr().err and (out / "x").read_text() == "keep"
+
+
+def test_query_route_revisits_the_map_route_with_bounded_detours():
+    from scipy.spatial import cKDTree
+
+    from radar_lidar_loc.sim.drives import drive_rngs, map_route, query_route, route_polyline
+
+    def unseen_share_and_longest_m(preset: str, seed: int) -> tuple[float, float]:
+        world = World.generate(preset, seed)
+        rng = drive_rngs(world, seed, 100)
+        route = map_route(world, 1000.0, rng)
+        q_route = query_route(world, route, rng, max_detour_m=300.0)
+        assert q_route[0] == route[0]
+        # As driven: the map drive stops after 1000 m, the query after 1250 m (points 0.5 m apart).
+        driven = route_polyline(world, route)[:2000]
+        unseen = cKDTree(driven).query(route_polyline(world, q_route)[:2500])[0] > 20.0
+        run = longest = 0
+        for u in unseen:
+            run = run + 1 if u else 0
+            longest = max(longest, run)
+        return float(unseen.mean()), 0.5 * longest
+
+    # Campus seed 1001 took a 500 m detour (40 % of the query unmapped) before the bound.
+    share, longest = unseen_share_and_longest_m("campus", 1001)
+    assert longest <= 300.0 and share < 0.25
+    # Urban seed 1000 still passes streets the map drive never took.
+    share, longest = unseen_share_and_longest_m("urban", 1000)
+    assert 0.02 < share < 0.25 and 30.0 < longest <= 300.0

@@ -72,9 +72,15 @@ def map_route(world: World, length_m: float, rng: np.random.Generator) -> list[i
     return route
 
 
-def query_route(world: World, route: list[int], rng: np.random.Generator, detour_prob: float = 0.25) -> list[int]:
+def query_route(world: World, route: list[int], rng: np.random.Generator, detour_prob: float = 0.25,
+                max_detour_m: float = 300.0) -> list[int]:
     """The map route with detours: at some intersections the query turns into a street the map
-    drive did not take and finds its way back to the route further on (places the map never saw)."""
+    drive did not take and finds its way back to the route further on (places the map never saw).
+
+    A detour is at most `max_detour_m` long (from the turn back onto the route): the query should
+    revisit most of the map drive, as a second drive through the same town does; without the bound
+    a sparse street graph sent some queries away from the map for half the drive (campus seed 1001:
+    a 500 m detour, 40 % of the drive unmapped)."""
     roads = world.roads
     graph = _graph_matrix(world)
     out = [route[0]]
@@ -88,11 +94,11 @@ def query_route(world: World, route: list[int], rng: np.random.Generator, detour
             if side:
                 _, o = side[int(rng.integers(len(side)))]
                 target = route[i + 3]
-                _, pred = dijkstra(graph, indices=o, return_predecessors=True)
+                dist, pred = dijkstra(graph, indices=o, return_predecessors=True)
                 path = [target]
                 while path[-1] != o and pred[path[-1]] >= 0:
                     path.append(int(pred[path[-1]]))
-                if path[-1] == o and node not in path:
+                if path[-1] == o and node not in path and graph[node, o] + dist[target] <= max_detour_m:
                     out += path[::-1]
                     i += 3
                     continue
