@@ -141,3 +141,69 @@ def test_fast_motion_compensated_bev_matches_full_compensation():
     raw = radar_bev(scan, 0.5, 256, None)
     assert np.array_equal(raw, scan.to_cartesian(0.5, 256))
     assert np.abs(fast - ref).mean() < 0.3 * np.abs(raw - ref).mean()
+
+
+def test_doppler_correction_puts_a_ring_back_around_the_sensor():
+    from radar_lidar_loc.radar import PolarScan
+    from radar_lidar_loc.tracking.bev import radar_bev
+
+    # A static ring of radius 30 m seen at 10 m/s forward by an FMCW radar with beta = 0.049 s:
+    # each azimuth measures it at 30 m + beta * radial speed (closer ahead, farther behind). All
+    # azimuths share one time, so only the Doppler shift (not the sweep's skew) is at play.
+    beta, v, radius, res = 0.049, 10.0, 30.0, 0.0432
+    a, b = 400, 1000
+    enc = np.arange(a) * 5600 // a
+    az_rep = -enc * 2 * np.pi / 5600
+    measured = radius + beta * (-v * np.cos(az_rep))
+    img = np.zeros((a, b), np.float32)
+    img[np.arange(a), np.floor(measured / res).astype(int)] = 1.0
+    scan = PolarScan(img, np.full(a, 1_000_000), enc, res, 5600)
+
+    def ring_radius_ahead_and_behind(bev: np.ndarray, px: float) -> tuple[float, float]:
+        rows, cols = np.nonzero(bev > 0.2)
+        x, y = ((bev.shape[0] - 1) / 2 - rows) * px, ((bev.shape[1] - 1) / 2 - cols) * px  # row 0 = forward
+        r, ahead = np.hypot(x, y), np.abs(np.arctan2(y, x)) < np.radians(30)
+        behind = np.abs(np.arctan2(y, x)) > np.radians(150)
+        return float(r[ahead].mean()), float(r[behind].mean())
+
+    raw = radar_bev(scan, 0.1, 701, (v, 0.0, 0.0))
+    fixed = radar_bev(scan, 0.1, 701, (v, 0.0, 0.0), doppler_beta_s=beta)
+    ahead, behind = ring_radius_ahead_and_behind(raw, 0.1)
+    assert ahead < radius - 0.35 and behind > radius + 0.35  # beta * v = 0.49 m at the axis
+    ahead, behind = ring_radius_ahead_and_behind(fixed, 0.1)
+    assert abs(ahead - radius) < 0.05 and abs(behind - radius) < 0.05
+    assert np.array_equal(radar_bev(scan, 0.1, 701, (v, 0.0, 0.0), doppler_beta_s=0.0), raw)
+
+
+def test_doppler_correction_follows_what_the_weights_were_trained_on():
+    from radar_lidar_loc.errors import BadWeightsError
+    from radar_lidar_loc.nn.tracking_net import training_doppler_beta
+    from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig, make_embedder
+
+    assert training_doppler_beta({"record": "config:\n  doppler_beta_s: 0.049\n"}) == 0.049
+    assert training_doppler_beta({"record": "config:\n  epochs: 4\n"}) == 0.0  # older records
+    with pytest.raises(BadWeightsError, match="record"):
+        training_doppler_beta({"record": "config: [unclosed"})
+    # The shipped net learned the shift itself; the handcrafted matcher always gets it undone.
+    assert make_embedder(LocalizerConfig()).doppler_corrected is False
+    hand = Localizer(None, LocalizerConfig(method="handcrafted"))
+    assert hand._doppler_beta() == 0.049
+    assert Localizer(None, LocalizerConfig(method="handcrafted", motion_compensation=False))._doppler_beta() == 0.0
+
+
+def test_refined_peak_finds_a_minimum_between_grid_points():
+    from radar_lidar_loc.tracking.matcher import MatcherConfig, candidate_offsets, refined_peak
+
+    cfg = MatcherConfig()
+    phi = torch.tensor([0.3])
+    offsets = candidate_offsets(phi, cfg)[0].double().numpy()  # (R, S, S, 3)
+    # A quadratic bowl whose minimum lies between candidates: (0.8 m, -1.3 m, 0.9 deg).
+    true = np.array([0.8, -1.3, math.radians(0.9)])
+    d = (((offsets[..., :2] - true[:2]) ** 2).sum(-1) / 0.5 ** 2
+         + ((offsets[..., 2] - true[2]) / math.radians(1.5)) ** 2)
+    peak = refined_peak(d, offsets, cfg)
+    assert np.hypot(*(peak[:2] - true[:2])) < 0.05  # the grid is 0.5 m
+    assert abs(math.degrees(peak[2] - true[2])) < 0.05  # and 1.5 deg
+    # At the edge of the grid there is no parabola: the best candidate itself.
+    edge = refined_peak(-offsets[..., 0], offsets, cfg)
+    assert np.allclose(edge[:2], offsets[..., :2].reshape(-1, 2)[np.argmax(offsets[..., 0])])

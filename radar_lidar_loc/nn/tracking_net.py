@@ -15,6 +15,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from radar_lidar_loc.errors import BadWeightsError
 from radar_lidar_loc.nn.unet import UNet
 from radar_lidar_loc.nn.weights import WEIGHTS_DIR, load_into, save_weights
 
@@ -62,6 +63,20 @@ def load_tracking_net(path: str | Path | None = None) -> tuple[TrackingNet, dict
     meta = load_into(net, path)
     net.eval()
     return net, meta
+
+
+def training_doppler_beta(meta: dict) -> float:
+    """The `doppler_beta_s` a tracking net's training undid (s; 0 = none), from its weights' record.
+
+    Records written before the option existed have none: those nets were trained on scans with
+    the Doppler shift left in."""
+    import yaml
+
+    try:
+        record = yaml.safe_load(meta.get("record", "") or "") or {}
+        return float((record.get("config") or {}).get("doppler_beta_s", 0.0))
+    except (yaml.YAMLError, AttributeError, TypeError, ValueError) as exc:
+        raise BadWeightsError(f"tracking weights record is unreadable: {exc}") from exc
 
 
 def save_tracking_net(net: TrackingNet, path: str | Path, meta: dict) -> None:

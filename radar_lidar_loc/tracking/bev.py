@@ -6,6 +6,12 @@ azimuth that looked at it was measured at its own time t, when the sensor had mo
 (vx t, vy t, wz t) under constant velocity; the point is sampled in that sensor frame. This is the
 same model as `PolarScan.motion_compensated`, but evaluated only at the W x W output pixels, which
 is far cheaper than resampling the whole polar scan (65 k pixels instead of 1.5 M cells).
+
+Doppler. An FMCW radar that sweeps its chirp measures range plus `beta` times the radial speed
+(m per m/s; Navtech CTS350-X: beta = 0.049 s, Burnett et al. 2021). Driving forward, everything
+ahead appears `beta * v` closer and everything behind as much farther: the scan is pushed back and
+a scan-to-map match lands about `beta * v / 2` ahead of the truth (0.3 m at 10 m/s) unless the
+shift is undone, which `doppler_beta_s` does with the same velocity as the de-skew.
 """
 
 from __future__ import annotations
@@ -39,11 +45,13 @@ def _angle_cw(res: float, width: int) -> np.ndarray:
 
 
 def radar_bev(scan: PolarScan, resolution_m: float, width_px: int,
-              velocity: tuple[float, float, float] | None = None) -> np.ndarray:
+              velocity: tuple[float, float, float] | None = None, doppler_beta_s: float = 0.0) -> np.ndarray:
     """(W, W) float32 BEV of `scan` in the radar frame at `scan.stamp_us`.
 
     velocity: (vx m/s, vy m/s, wz rad/s) of the radar in its own frame during the sweep; None or
     zero gives `scan.to_cartesian(resolution_m, width_px)` unchanged.
+    doppler_beta_s: the radar's range shift per radial speed (m per m/s); the static scene's
+    radial speed under `velocity` is undone with it (0 = no Doppler correction).
     """
     if velocity is None or (abs(velocity[0]) + abs(velocity[1]) < 1e-3 and abs(velocity[2]) < 1e-4):
         return scan.to_cartesian(resolution_m, width_px)
@@ -64,6 +72,9 @@ def radar_bev(scan: PolarScan, resolution_m: float, width_px: int,
     c, s = 1.0 - 0.5 * th * th, th  # cos/sin of the small sweep rotation (|th| < 0.1 rad)
     qx, qy = c * dx + s * dy, -s * dx + c * dy  # R(-th) (p - v t)
     rng = np.hypot(qx, qy)
+    if doppler_beta_s:
+        # A static point at q has radial speed -(v . q) / |q|; it was measured at |q| + beta * that.
+        rng = rng - np.float32(doppler_beta_s) * (np.float32(vx) * qx + np.float32(vy) * qy) / np.maximum(rng, 1e-3)
     ang_cw = np.mod(-np.arctan2(qy, qx), 2.0 * np.pi)
     map_u = ((rng - scan.range_resolution_m / 2.0) / scan.range_resolution_m).astype(np.float32)
     map_v = ((ang_cw - az[0]) / step + 1.0).astype(np.float32)

@@ -79,6 +79,10 @@ class LocalizerConfig:
       "odometry_only" (dead reckoning from the initial pose, no matching).
     weights: tracking-net weights file; "" = the shipped `nn/weights/tracking.pt`.
     motion_compensation: de-skew each scan with the current velocity before matching.
+    doppler_beta_s: the radar's Doppler range shift (m per m/s of radial speed; Navtech CTS350-X
+      0.049), undone with the de-skew's velocity for the handcrafted matcher and for tracking
+      weights trained with the correction (their record's `doppler_beta_s` > 0); weights trained
+      without it (the shipped ones of 2026-12-13) get the shift left in, as in their training.
     min_confidence: matches below this (1 - normalised entropy) are not used.
     lost_after_failures, lost_position_std_m: loss-of-track criteria (see module docstring).
     weak_ratio, baseline_scans: a match below weak_ratio x the median confidence of the last
@@ -104,6 +108,7 @@ class LocalizerConfig:
     method: str = "shared_embedding"
     weights: str = ""
     motion_compensation: bool = True
+    doppler_beta_s: float = 0.049
     min_confidence: float = 0.1
     lost_after_failures: int = 3
     lost_position_std_m: float = 5.0
@@ -147,6 +152,8 @@ class LocalizerConfig:
             raise BadInputError("parameters 'lost_after_failures' and 'relocalize_every' must be >= 1")
         if self.map_supersample < 1 or not 0.0 <= self.map_threshold < 1.0:
             raise BadInputError("parameters 'map_supersample' >= 1 and 'map_threshold' in [0, 1) are needed")
+        if not 0.0 <= self.doppler_beta_s < 1.0:
+            raise BadInputError(f"parameter 'doppler_beta_s' must be in [0, 1) s, got {self.doppler_beta_s}")
         if self.lost_position_std_m <= 0 or self.initial_std_m <= 0 or self.initial_std_deg <= 0:
             raise BadInputError("parameters 'lost_position_std_m', 'initial_std_m', 'initial_std_deg' must be > 0")
         if not 0.0 < self.verify_ambiguity_ratio <= 1.0:
@@ -208,12 +215,12 @@ def make_embedder(cfg: LocalizerConfig):
     """The matcher's embedder for a method (loads weights for the learned one)."""
     if cfg.method == "handcrafted":
         return RawEmbedder()
-    from radar_lidar_loc.nn.tracking_net import load_tracking_net
+    from radar_lidar_loc.nn.tracking_net import load_tracking_net, training_doppler_beta
     from radar_lidar_loc.nn.weights import set_threads
 
     set_threads()
-    net, _ = load_tracking_net(cfg.weights or None)
-    return LearnedEmbedder(net)
+    net, meta = load_tracking_net(cfg.weights or None)
+    return LearnedEmbedder(net, doppler_corrected=training_doppler_beta(meta) > 0)
 
 
 class Localizer:
@@ -501,7 +508,7 @@ class Localizer:
         if self.matcher.needs_map(predicted_radar):
             self.matcher.set_map(self._fetch_window(predicted_radar), predicted_radar)
         velocity = self._radar_velocity() if self.cfg.motion_compensation else None
-        bev = radar_bev(scan, cfg.resolution_m, cfg.radar_px, velocity)
+        bev = radar_bev(scan, cfg.resolution_m, cfg.radar_px, velocity, self._doppler_beta())
         match = self.matcher.match(bev, predicted_radar)
         if refine and match.at_edge:
             if self.matcher.needs_map(match.pose):
@@ -524,6 +531,13 @@ class Localizer:
         else:
             v = self._velocity
             self.ekf.predict(np.array([v[0] * dt, v[1] * dt, v[2] * dt]), constant_velocity=True)
+
+    def _doppler_beta(self) -> float:
+        """The Doppler constant to undo in this localizer's BEVs: the radar's, unless the matcher's
+        network was trained on uncorrected scans (it then expects the shift left in)."""
+        if not self.cfg.motion_compensation or not getattr(self.matcher.embedder, "doppler_corrected", True):
+            return 0.0
+        return self.cfg.doppler_beta_s
 
     def _radar_velocity(self) -> tuple[float, float, float]:
         """base_link velocity (body frame) carried to the radar, in the radar frame."""

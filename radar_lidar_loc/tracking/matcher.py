@@ -48,6 +48,12 @@ class MatcherConfig:
     rotation_step_deg, rotation_steps: rotation candidates theta = k * step, |k| <= steps.
     anchor_px: width of the map window embedded once and reused while the vehicle stays in it.
     reanchor_distance_m, reanchor_yaw_deg: fetch and embed a new window beyond these.
+    peak_offset: report the best candidate refined between grid points (a parabola through the
+      per-rotation minimum distances, then through the distances around the best shift of that
+      rotation) instead of the softmax mean; the covariance becomes the softmax's second moment
+      about that offset. Inference only (training scores the softmax). On the 1 km evaluation
+      drives it cut the learned matcher's RMSE from 0.241 m / 0.355 deg to 0.194 / 0.330 (urban)
+      and the handcrafted one's from 0.270 / 0.338 to 0.151 / 0.334 (docs/tracking.md).
     """
 
     resolution_m: float = 0.5
@@ -60,6 +66,7 @@ class MatcherConfig:
     anchor_px: int = 384
     reanchor_distance_m: float = 16.0
     reanchor_yaw_deg: float = 20.0
+    peak_offset: bool = True
 
     def __post_init__(self) -> None:
         if self.resolution_m <= 0:
@@ -251,13 +258,49 @@ def posterior(distances: torch.Tensor, temperature: torch.Tensor | float, phi: t
                               prob.sum(dim=(2, 3)), prob.sum(dim=(1, 3)), prob.sum(dim=(1, 2)))
 
 
+def _parabola_vertex(v: np.ndarray, k: int) -> float:
+    """Sub-sample position (in [-0.5, 0.5]) of the minimum of `v` around its sample k."""
+    if k <= 0 or k >= len(v) - 1:
+        return 0.0
+    curv = v[k - 1] - 2.0 * v[k] + v[k + 1]
+    return float(np.clip(0.5 * (v[k - 1] - v[k + 1]) / curv, -0.5, 0.5)) if curv > 0 else 0.0
+
+
+def refined_peak(distances: np.ndarray, offsets: np.ndarray, cfg: MatcherConfig) -> np.ndarray:
+    """The best candidate offset (tx m, ty m, theta rad) refined between grid points.
+
+    distances (R, S, S) of one match; offsets (R, S, S, 3) its candidate offsets. Rotation: a
+    parabola through the minimum distance of each rotation; translation: parabolas along the row
+    and column through the best shift of the best rotation.
+    """
+    r = distances.shape[0]
+    per_rot = distances.reshape(r, -1).min(axis=1)
+    k = int(np.argmin(per_rot))
+    plane = distances[k]
+    i, j = np.unravel_index(int(np.argmin(plane)), plane.shape)
+    out = offsets[k, i, j].copy()
+    di, dj = _parabola_vertex(plane[:, j], i), _parabola_vertex(plane[i, :], j)
+    if di:
+        out[:2] += di * (offsets[k, i + 1, j, :2] - offsets[k, i - 1, j, :2]) / 2.0
+    if dj:
+        out[:2] += dj * (offsets[k, i, j + 1, :2] - offsets[k, i, j - 1, :2]) / 2.0
+    out[2] = cfg.thetas_rad[k] + _parabola_vertex(per_rot, k) * math.radians(cfg.rotation_step_deg)
+    return out
+
+
 # ---------------------------------------------------------------------------------------- embedders
 class LearnedEmbedder:
-    """Embeds BEV images with a `TrackingNet` (inference: eval mode, no grad, channels-last)."""
+    """Embeds BEV images with a `TrackingNet` (inference: eval mode, no grad, channels-last).
+
+    doppler_corrected: the net was trained on radar BEVs with the Doppler range shift undone
+    (`tracking.bev`); a net trained without it learned its training speeds' average shift and
+    must get uncorrected BEVs.
+    """
 
     name = "shared_embedding"
 
-    def __init__(self, net, jit: bool = True) -> None:
+    def __init__(self, net, jit: bool = True, doppler_corrected: bool = False) -> None:
+        self.doppler_corrected = doppler_corrected
         self.net = net.eval().to(memory_format=torch.channels_last)
         self.temperature = float(net.temperature.detach())
         self._fn = self.net
@@ -287,6 +330,7 @@ class RawEmbedder:
 
     name = "handcrafted"
     temperature = None
+    doppler_corrected = True  # raw images: always compare the physically corrected BEV
 
     def __init__(self, spread_fraction: float = 0.08) -> None:
         self.spread_fraction = spread_fraction
@@ -385,6 +429,10 @@ class Matcher:
             post = posterior(d, temp, phi, cfg)
         mean = post.mean[0].double().numpy()
         cov = post.cov[0].double().numpy()
+        if cfg.peak_offset:
+            peak = refined_peak(d[0].double().numpy(), post.offsets[0].double().numpy(), cfg)
+            cov = cov + np.outer(mean - peak, mean - peak)  # second moment about the peak
+            mean = peak
         # A candidate grid cannot resolve below its own spacing: floor the variances accordingly.
         floor = np.diag([(res ** 2) / 12.0, (res ** 2) / 12.0, math.radians(cfg.rotation_step_deg) ** 2 / 12.0])
         cov = 0.5 * (cov + cov.T) + floor

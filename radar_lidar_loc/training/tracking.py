@@ -48,6 +48,11 @@ class TrackingTrainConfig:
     lr_decay: float = 0.8
     alpha: float = 0.5
     max_speed_mps: float = 12.0
+    # Doppler range shift to undo in the training BEVs (s; the simulated radar's is 0.049). 0 (the
+    # shipped weights) leaves the shift in and the net learns its training speeds' average; the
+    # localizer then feeds it uncorrected scans (the weights' record says which). Retrained with
+    # 0.049 on 2026-12-15 (docs/tracking.md), urban tracking was worse: 0.30-0.70 m vs 0.24 m.
+    doppler_beta_s: float = 0.0
     max_anchor_yaw_deg: float = 20.0
     offset_fraction: float = 0.92
     sample_seed: int = 0
@@ -116,7 +121,7 @@ def make_pairs(generators: list, n: int, cfg: TrackingTrainConfig, rng: np.rando
         truth = truth_base @ getattr(gen, "base_to_radar", Pose2())  # the radar pose: what is matched
         # De-skew with a slightly wrong velocity, as the localizer's estimate is.
         est = (velocity[0] + rng.normal(0, 0.3), rng.normal(0, 0.1), velocity[2] + rng.normal(0, 0.01))
-        radar[i] = radar_bev(scan, m.resolution_m, w, est)
+        radar[i] = radar_bev(scan, m.resolution_m, w, est, cfg.doppler_beta_s)
         d = Pose2(rng.uniform(-lim_t, lim_t), rng.uniform(-lim_t, lim_t), rng.uniform(-lim_r, lim_r))
         predicted = truth @ d.inverse()
         yaw = math.radians(rng.uniform(-cfg.max_anchor_yaw_deg, cfg.max_anchor_yaw_deg)) if rng.random() < 0.6 else 0.0
