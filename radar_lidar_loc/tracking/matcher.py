@@ -52,8 +52,8 @@ class MatcherConfig:
       per-rotation minimum distances, then through the distances around the best shift of that
       rotation) instead of the softmax mean; the covariance becomes the softmax's second moment
       about that offset. Inference only (training scores the softmax). On the 1 km evaluation
-      drives it cut the learned matcher's RMSE from 0.241 m / 0.355 deg to 0.194 / 0.330 (urban)
-      and the handcrafted one's from 0.270 / 0.338 to 0.151 / 0.334 (docs/tracking.md).
+      drives it cut the learned matcher's RMSE from 0.241 m / 0.355 deg to 0.199 / 0.329 (urban)
+      and the handcrafted one's from 0.270 / 0.338 to 0.152 / 0.330 (docs/tracking.md).
     """
 
     resolution_m: float = 0.5
@@ -429,6 +429,9 @@ class Matcher:
             post = posterior(d, temp, phi, cfg)
         mean = post.mean[0].double().numpy()
         cov = post.cov[0].double().numpy()
+        # Edge test on the posterior mean: mass near the search border, whichever offset is reported.
+        edge = (max(abs(mean[0]), abs(mean[1])) > 0.9 * cfg.search_m
+                or abs(math.degrees(mean[2])) > 0.9 * cfg.search_deg)
         if cfg.peak_offset:
             peak = refined_peak(d[0].double().numpy(), post.offsets[0].double().numpy(), cfg)
             cov = cov + np.outer(mean - peak, mean - peak)  # second moment about the peak
@@ -439,8 +442,6 @@ class Matcher:
         p = post.prob.reshape(-1).double()
         entropy = float(-(p * torch.log(p.clamp_min(1e-30))).sum())
         confidence = 1.0 - entropy / math.log(p.numel())
-        edge = (max(abs(mean[0]), abs(mean[1])) > 0.9 * cfg.search_m
-                or abs(math.degrees(mean[2])) > 0.9 * cfg.search_deg)
         offset = Pose2(float(mean[0]), float(mean[1]), float(mean[2]))
         return MatchResult(mean, cov, predicted @ offset, float(d.min()), confidence, edge,
                            (time.perf_counter() - t0) * 1000.0)
