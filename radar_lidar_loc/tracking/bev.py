@@ -4,14 +4,16 @@ Without motion this is exactly `PolarScan.to_cartesian` (the Oxford SDK's sampli
 velocity, every BEV pixel is the point as seen at the scan's reference time `stamp_us`: the
 azimuth that looked at it was measured at its own time t, when the sensor had moved by
 (vx t, vy t, wz t) under constant velocity; the point is sampled in that sensor frame. This is the
-same model as `PolarScan.motion_compensated`, but evaluated only at the W x W output pixels, which
-is far cheaper than resampling the whole polar scan (65 k pixels instead of 1.5 M cells).
+same de-skew model as `PolarScan.motion_compensated` (which has no Doppler term), but evaluated
+only at the W x W output pixels, which is far cheaper than resampling the whole polar scan
+(65 k pixels instead of 1.5 M cells).
 
 Doppler. An FMCW radar that sweeps its chirp measures range plus `beta` times the radial speed
 (m per m/s; Navtech CTS350-X: beta = 0.049 s, Burnett et al. 2021). Driving forward, everything
 ahead appears `beta * v` closer and everything behind as much farther: the scan is pushed back and
-a scan-to-map match lands about `beta * v / 2` ahead of the truth (0.3 m at 10 m/s) unless the
-shift is undone, which `doppler_beta_s` does with the same velocity as the de-skew.
+a scan-to-map match lands ahead of the truth (`beta * v / 2` for a uniform scene; measured +0.39 m
+at 8-12 m/s for the handcrafted matcher on the urban drive) unless the shift is undone, which
+`doppler_beta_s` does with the same velocity as the de-skew.
 """
 
 from __future__ import annotations
