@@ -31,6 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--init", type=Path, help="start from these weights (fine-tuning) instead of random")
     parser.add_argument("--lr", type=float, help="learning rate")
     parser.add_argument("--sample-seed", type=int, help="seed of the pair sampling (places, offsets)")
+    parser.add_argument("--map-store", action="append", metavar="PRESET:SEED=DIR",
+                        help="map windows of that training world from this map store (rll build-map of one of "
+                             "its drives) instead of the simulator's raster; repeatable")
     parser.add_argument("--force", action="store_true", help="overwrite an existing weights file")
 
 
@@ -79,23 +82,33 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from radar_lidar_loc.config import config_to_dict, load_config
+    from radar_lidar_loc.mapping.store import MapStore
     from radar_lidar_loc.nn.tracking_net import TrackingNet, save_tracking_net
     from radar_lidar_loc.nn.weights import set_threads
-    from radar_lidar_loc.training.tracking import TrackingTrainConfig, make_pairs, train
+    from radar_lidar_loc.training.tracking import BuiltMapSampler, TrackingTrainConfig, make_pairs, parse_map_stores, train
 
     out: Path = args.out
     if out.exists() and not args.force:
         raise BadInputError(f"{out} exists: pass --force to overwrite it")
     cfg = load_config(TrackingTrainConfig, args.config) if args.config else TrackingTrainConfig()
     overrides = {"presets": args.presets, "train_seeds": args.seeds, "train_pairs": args.pairs,
-                 "val_pairs": args.val_pairs, "epochs": args.epochs, "lr": args.lr, "sample_seed": args.sample_seed}
+                 "val_pairs": args.val_pairs, "epochs": args.epochs, "lr": args.lr, "sample_seed": args.sample_seed,
+                 "map_stores": args.map_store}
     cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
     set_threads()
     from radar_lidar_loc.sim.samples import SampleGenerator
 
     t_start = time.time()
     rng = np.random.default_rng(cfg.sample_seed)
-    train_gens = [SampleGenerator(p, s) for s in cfg.train_seeds for p in cfg.presets]
+    stores = parse_map_stores(cfg.map_stores)
+    unknown = [k for k in stores if k[0] not in cfg.presets or k[1] not in cfg.train_seeds]
+    if unknown:
+        raise BadInputError(f"map stores {unknown} are not training worlds (presets x train_seeds)")
+    train_gens = []
+    for s in cfg.train_seeds:
+        for p in cfg.presets:
+            gen = SampleGenerator(p, s)
+            train_gens.append(BuiltMapSampler(gen, MapStore(stores[(p, s)]), cfg) if (p, s) in stores else gen)
     val_gens = [SampleGenerator(p, s) for s in cfg.val_seeds for p in cfg.presets]
     with tqdm(total=cfg.train_pairs + cfg.val_pairs, desc="simulating pairs", unit="pair") as bar:
         train_set = make_pairs(train_gens, cfg.train_pairs, cfg, rng, bar)

@@ -211,6 +211,21 @@ def compose_jacobian_left(a: Pose2, b: Pose2) -> np.ndarray:
     return np.array([[1.0, 0.0, -s * b.x - c * b.y], [0.0, 1.0, c * b.x - s * b.y], [0.0, 0.0, 1.0]])
 
 
+def binary_window(map_source, pose: Pose2, size_px: int, resolution_m: float, supersample: int = 2,
+                  threshold: float = 0.2) -> np.ndarray:
+    """(W, W) float32 in {0, 1}: the map window at `pose` (map frame) as the matcher sees it.
+
+    Fetched at resolution_m / supersample and max-pooled, then cells above `threshold` become 1:
+    "any map cell under the pixel", from a map store's saturating hit counts
+    (`LocalizerConfig.map_supersample`, `map_threshold`).
+    """
+    k = supersample
+    w = np.asarray(map_source.window(pose.x, pose.y, pose.yaw, size_px * k, resolution_m / k), dtype=np.float32)
+    if k > 1:
+        w = w.reshape(size_px, k, size_px, k).max(axis=(1, 3))
+    return (w > threshold).astype(np.float32)
+
+
 def make_embedder(cfg: LocalizerConfig):
     """The matcher's embedder for a method (loads weights for the learned one)."""
     if cfg.method == "handcrafted":
@@ -549,12 +564,8 @@ class Localizer:
 
     def _fetch_window(self, pose: Pose2) -> np.ndarray:
         """The anchor map window at `pose` (radar frame in map), binary as in training."""
-        cfg, k = self.cfg.matcher, self.cfg.map_supersample
-        w = np.asarray(self.map_store.window(pose.x, pose.y, pose.yaw, cfg.anchor_px * k, cfg.resolution_m / k),
-                       dtype=np.float32)
-        if k > 1:
-            w = w.reshape(cfg.anchor_px, k, cfg.anchor_px, k).max(axis=(1, 3))
-        return (w > self.cfg.map_threshold).astype(np.float32)
+        return binary_window(self.map_store, pose, self.cfg.matcher.anchor_px, self.cfg.matcher.resolution_m,
+                             self.cfg.map_supersample, self.cfg.map_threshold)
 
     def _match_and_update(self, scan: PolarScan) -> tuple[MatchResult | None, UpdateOutcome | None]:
         match, z, r = self._match_at(scan, self.ekf.pose, refine=False)

@@ -56,6 +56,9 @@ class TrackingTrainConfig:
     max_anchor_yaw_deg: float = 20.0
     offset_fraction: float = 0.92
     sample_seed: int = 0
+    # "PRESET:SEED=DIR": training pairs of that world take their map windows from the map store
+    # DIR (built by `rll build-map` from a drive of that world) instead of the simulator's raster.
+    map_stores: list[str] = field(default_factory=list)
     spec: TrackingNetSpec = field(default_factory=TrackingNetSpec)
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
 
@@ -67,6 +70,48 @@ class TrackingTrainConfig:
             raise BadInputError("train_seeds and val_seeds overlap")
         if self.train_pairs < self.batch or self.val_pairs < 1 or self.epochs < 1 or self.batch < 1:
             raise BadInputError("train_pairs >= batch >= 1, val_pairs >= 1 and epochs >= 1 are needed")
+
+
+class BuiltMapSampler:
+    """A `SampleGenerator` whose map windows come from a map store built from one of its drives.
+
+    The simulator's own windows are idealised (every cell of the height band next to a street);
+    a store made by `rll build-map` holds what the mapping drive's lidar saw, which is what the
+    localizer matches against. Places are drawn along that drive (its keyframes, both headings);
+    radar is simulated by the generator as usual. `store` is a `MapStore` of the same world.
+    """
+
+    def __init__(self, gen, store, cfg: TrackingTrainConfig) -> None:
+        self.gen, self.store, self.cfg = gen, store, cfg
+        self.base_to_radar = getattr(gen, "base_to_radar", Pose2())
+        self._poses = store.keyframe_data().poses  # (K, 3) base_link in map
+
+    def _pose(self, k: int, flip: bool) -> Pose2:
+        x, y, yaw = (float(v) for v in self._poses[k])
+        return Pose2(x, y, yaw + (math.pi if flip else 0.0))
+
+    def random_road_pose(self, rng: np.random.Generator) -> Pose2:
+        return self._pose(int(rng.integers(len(self._poses))), bool(rng.random() < 0.5))
+
+    def road_poses_near(self, pose: Pose2, radius_m: float, spacing_m: float, max_heading_change_rad: float) -> list[Pose2]:
+        """Keyframe poses of the mapping drive within `radius_m` of `pose`, heading as `pose` (+- pi)."""
+        d = np.hypot(self._poses[:, 0] - pose.x, self._poses[:, 1] - pose.y)
+        out = []
+        for k in np.flatnonzero(d <= radius_m):
+            p = self._pose(int(k), False)
+            flip = abs(math.remainder(p.yaw - pose.yaw, 2 * math.pi)) > math.pi / 2
+            out.append(self._pose(int(k), flip))
+        return out or [pose]
+
+    def radar_scan(self, pose: Pose2, velocity: tuple[float, float, float]):
+        return self.gen.radar_scan(pose, velocity)
+
+    def map_window(self, pose: Pose2, size_px: int, resolution_m: float) -> np.ndarray:
+        from radar_lidar_loc.tracking.localizer import LocalizerConfig, binary_window
+
+        lc = LocalizerConfig()
+        # `pose` is the window's anchor, a radar pose (as make_pairs passes it).
+        return binary_window(self.store, pose, size_px, resolution_m, lc.map_supersample, lc.map_threshold)
 
 
 @dataclass
@@ -88,6 +133,19 @@ class PairSet:
                 torch.from_numpy(self.phi[idx].astype(np.float32)),
                 torch.from_numpy(self.g_frac[idx].astype(np.float32)),
                 torch.from_numpy(self.delta[idx].astype(np.float32)))
+
+
+def parse_map_stores(entries: list[str]) -> dict[tuple[str, int], str]:
+    """{(preset, seed): store dir} from "PRESET:SEED=DIR" entries (`TrackingTrainConfig.map_stores`)."""
+    out = {}
+    for e in entries:
+        try:
+            key, path = e.split("=", 1)
+            preset, seed = key.split(":")
+            out[(preset, int(seed))] = path
+        except ValueError as exc:
+            raise BadInputError(f"map store entry '{e}' must be PRESET:SEED=DIR") from exc
+    return out
 
 
 def make_pairs(generators: list, n: int, cfg: TrackingTrainConfig, rng: np.random.Generator, progress=None) -> PairSet:

@@ -1,0 +1,52 @@
+"""Training pairs with map windows from a built map store (`BuiltMapSampler`)."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from tracking_fixtures import WorldMap, make_world
+
+from radar_lidar_loc.errors import BadInputError
+from radar_lidar_loc.geometry import Pose2
+from radar_lidar_loc.tracking.localizer import binary_window
+from radar_lidar_loc.training.tracking import BuiltMapSampler, TrackingTrainConfig, parse_map_stores
+
+
+class _Store(WorldMap):
+    """A map source over a synthetic world with keyframes along a straight drive."""
+
+    def __init__(self, world: np.ndarray, poses: np.ndarray) -> None:
+        super().__init__(world)
+        self._kf = SimpleNamespace(poses=poses)
+
+    def keyframe_data(self):
+        return self._kf
+
+
+def test_built_map_sampler_draws_places_on_the_drive_and_windows_from_the_store():
+    poses = np.array([[100.0 + 2 * k, 150.0, 0.1] for k in range(40)])
+    store = _Store(make_world(3), poses)
+    gen = SimpleNamespace(base_to_radar=Pose2(), radar_scan=lambda pose, velocity: ("scan", pose, velocity))
+    sampler = BuiltMapSampler(gen, store, TrackingTrainConfig())
+    rng = np.random.default_rng(0)
+    p = sampler.random_road_pose(rng)
+    assert np.min(np.hypot(poses[:, 0] - p.x, poses[:, 1] - p.y)) < 1e-9
+    assert min(abs(math.remainder(p.yaw - y, 2 * math.pi)) for y in (0.1, 0.1 + math.pi)) < 1e-9
+    near = sampler.road_poses_near(Pose2(140.0, 150.0, math.pi + 0.1), 10.0, 1.0, math.pi / 2)
+    assert len(near) == 11 and all(abs(q.x - 140.0) <= 10.0 for q in near)
+    assert all(abs(math.remainder(q.yaw - (math.pi + 0.1), 2 * math.pi)) < 1e-9 for q in near)  # heading kept
+    anchor = Pose2(130.0, 151.0, 0.3)
+    w = sampler.map_window(anchor, 64, 0.5)
+    assert np.array_equal(w, binary_window(store, anchor, 64, 0.5)) and set(np.unique(w)) <= {0.0, 1.0}
+    assert w.sum() > 0
+    assert sampler.radar_scan(anchor, (1.0, 0.0, 0.0))[0] == "scan"
+
+
+def test_map_store_entries_are_parsed_and_bad_ones_named():
+    assert parse_map_stores(["urban:1=/data/u1", "campus:2=/d/c=2"]) == {("urban", 1): "/data/u1",
+                                                                         ("campus", 2): "/d/c=2"}
+    with pytest.raises(BadInputError, match="PRESET:SEED=DIR"):
+        parse_map_stores(["urban-1=/x"])
