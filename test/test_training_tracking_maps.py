@@ -12,7 +12,7 @@ from tracking_fixtures import WorldMap, make_world
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.tracking.localizer import binary_window
-from radar_lidar_loc.training.tracking import BuiltMapSampler, TrackingTrainConfig, parse_map_stores
+from radar_lidar_loc.training.tracking import BuiltMapSampler, parse_map_stores
 
 
 class _Store(WorldMap):
@@ -30,7 +30,7 @@ def test_built_map_sampler_draws_places_on_the_drive_and_windows_from_the_store(
     poses = np.array([[100.0 + 2 * k, 150.0, 0.1] for k in range(40)])
     store = _Store(make_world(3), poses)
     gen = SimpleNamespace(base_to_radar=Pose2(), radar_scan=lambda pose, velocity: ("scan", pose, velocity))
-    sampler = BuiltMapSampler(gen, store, TrackingTrainConfig())
+    sampler = BuiltMapSampler(gen, store)
     rng = np.random.default_rng(0)
     p = sampler.random_road_pose(rng)
     assert np.min(np.hypot(poses[:, 0] - p.x, poses[:, 1] - p.y)) < 1e-9

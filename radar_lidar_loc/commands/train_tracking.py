@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     for s in cfg.train_seeds:
         for p in cfg.presets:
             gen = SampleGenerator(p, s)
-            train_gens.append(BuiltMapSampler(gen, MapStore(stores[(p, s)]), cfg) if (p, s) in stores else gen)
+            train_gens.append(BuiltMapSampler(gen, MapStore(stores[(p, s)])) if (p, s) in stores else gen)
     val_gens = [SampleGenerator(p, s) for s in cfg.val_seeds for p in cfg.presets]
     with tqdm(total=cfg.train_pairs + cfg.val_pairs, desc="simulating pairs", unit="pair") as bar:
         train_set = make_pairs(train_gens, cfg.train_pairs, cfg, rng, bar)

@@ -27,6 +27,7 @@ from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.nn.tracking_net import TrackingNet, TrackingNetSpec
 from radar_lidar_loc.tracking.bev import radar_bev
+from radar_lidar_loc.tracking.localizer import LocalizerConfig, binary_window
 from radar_lidar_loc.tracking.matcher import MatcherConfig, candidate_distances, posterior
 
 EVAL_SEED_MIN = 1000
@@ -79,12 +80,16 @@ class BuiltMapSampler:
     a store made by `rll build-map` holds what the mapping drive's lidar saw, which is what the
     localizer matches against. Places are drawn along that drive (its keyframes, both headings);
     radar is simulated by the generator as usual. `store` is a `MapStore` of the same world.
+    Windows are binarised with the localizer's defaults (`LocalizerConfig.map_supersample`,
+    `map_threshold`), so training sees what tracking will.
     """
 
-    def __init__(self, gen, store, cfg: TrackingTrainConfig) -> None:
-        self.gen, self.store, self.cfg = gen, store, cfg
+    def __init__(self, gen, store) -> None:
+        self.gen, self.store = gen, store
         self.base_to_radar = getattr(gen, "base_to_radar", Pose2())
         self._poses = store.keyframe_data().poses  # (K, 3) base_link in map
+        lc = LocalizerConfig()
+        self._supersample, self._threshold = lc.map_supersample, lc.map_threshold
 
     def _pose(self, k: int, flip: bool) -> Pose2:
         x, y, yaw = (float(v) for v in self._poses[k])
@@ -94,7 +99,9 @@ class BuiltMapSampler:
         return self._pose(int(rng.integers(len(self._poses))), bool(rng.random() < 0.5))
 
     def road_poses_near(self, pose: Pose2, radius_m: float, spacing_m: float, max_heading_change_rad: float) -> list[Pose2]:
-        """Keyframe poses of the mapping drive within `radius_m` of `pose`, heading as `pose` (+- pi)."""
+        """Keyframe poses of the mapping drive within `radius_m` of `pose`, turned to head as `pose`
+        does. The keyframes' own spacing (2 m) and the drive's turns stand in for `spacing_m` and
+        `max_heading_change_rad` (kept for the `SampleGenerator` signature)."""
         d = np.hypot(self._poses[:, 0] - pose.x, self._poses[:, 1] - pose.y)
         out = []
         for k in np.flatnonzero(d <= radius_m):
@@ -107,11 +114,8 @@ class BuiltMapSampler:
         return self.gen.radar_scan(pose, velocity)
 
     def map_window(self, pose: Pose2, size_px: int, resolution_m: float) -> np.ndarray:
-        from radar_lidar_loc.tracking.localizer import LocalizerConfig, binary_window
-
-        lc = LocalizerConfig()
         # `pose` is the window's anchor, a radar pose (as make_pairs passes it).
-        return binary_window(self.store, pose, size_px, resolution_m, lc.map_supersample, lc.map_threshold)
+        return binary_window(self.store, pose, size_px, resolution_m, self._supersample, self._threshold)
 
 
 @dataclass
