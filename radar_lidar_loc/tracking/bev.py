@@ -12,7 +12,7 @@ Doppler. An FMCW radar that sweeps its chirp measures range plus `beta` times th
 (m per m/s; Navtech CTS350-X: beta = 0.049 s, Burnett et al. 2021). Driving forward, everything
 ahead appears `beta * v` closer and everything behind as much farther: the scan is pushed back and
 a scan-to-map match lands ahead of the truth (`beta * v / 2` for a uniform scene; measured +0.39 m
-at 8-12 m/s for the handcrafted matcher on the urban drive) unless the shift is undone, which
+above 8 m/s for the handcrafted matcher on the urban drive) unless the shift is undone, which
 `doppler_beta_s` does with the same velocity as the de-skew.
 """
 
