@@ -26,7 +26,7 @@ tracker:
     localizer.doppler_beta_s: 0.049         # radar range shift per radial speed (s; Navtech CTS350-X), undone with the de-skew
                                             #   unless the tracking weights were trained without it (the shipped ones)
     localizer.min_confidence: 0.1           # 1 - normalised entropy of the candidates; below: no update
-    localizer.lost_after_failures: 5        # failed matches in a row -> lost
+    localizer.lost_after_failures: 3        # failed matches in a row -> lost
     localizer.lost_position_std_m: 5.0      # position std above this -> lost
     localizer.relocalize_every: 2           # while lost: scans between global-localization attempts
     localizer.verify_candidates: 10         # global hypotheses checked with the matcher (one per /global_localization/pose)
