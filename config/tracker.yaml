@@ -24,7 +24,7 @@ tracker:
     localizer.weights: ""                   # "" = shipped radar_lidar_loc/nn/weights/tracking.pt
     localizer.motion_compensation: true
     localizer.doppler_beta_s: 0.049         # radar range shift per radial speed (s; Navtech CTS350-X), undone with the de-skew
-                                            #   unless the tracking weights were trained without it (the shipped ones)
+                                            #   unless the tracking weights were trained without it (their record says)
     localizer.min_confidence: 0.1           # 1 - normalised entropy of the candidates; below: no update
     localizer.lost_after_failures: 3        # failed matches in a row -> lost
     localizer.lost_position_std_m: 5.0      # position std above this -> lost

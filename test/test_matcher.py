@@ -175,7 +175,7 @@ def test_doppler_correction_puts_a_ring_back_around_the_sensor():
     assert np.array_equal(radar_bev(scan, 0.1, 701, (v, 0.0, 0.0), doppler_beta_s=0.0), raw)
 
 
-def test_doppler_correction_follows_what_the_weights_were_trained_on():
+def test_doppler_correction_follows_what_the_weights_were_trained_on(tmp_path):
     from radar_lidar_loc.errors import BadWeightsError
     from radar_lidar_loc.nn.tracking_net import training_doppler_beta
     from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig, make_embedder
@@ -184,8 +184,15 @@ def test_doppler_correction_follows_what_the_weights_were_trained_on():
     assert training_doppler_beta({"record": "config:\n  epochs: 4\n"}) == 0.0  # older records
     with pytest.raises(BadWeightsError, match="record"):
         training_doppler_beta({"record": "config: [unclosed"})
-    # The shipped net learned the shift itself; the handcrafted matcher always gets it undone.
-    assert make_embedder(LocalizerConfig()).doppler_corrected is False
+    # The shipped net (2026-12-15) was trained with the shift undone, as the handcrafted matcher
+    # always gets it; a net trained without it gets uncorrected scans.
+    assert make_embedder(LocalizerConfig()).doppler_corrected is True
+    assert Localizer(None, LocalizerConfig())._doppler_beta() == 0.049
+    from radar_lidar_loc.nn.tracking_net import TrackingNet, save_tracking_net
+
+    older = tmp_path / "uncorrected.pt"
+    save_tracking_net(TrackingNet(), older, {"record": "config:\n  epochs: 4\n"})
+    assert Localizer(None, LocalizerConfig(weights=str(older)))._doppler_beta() == 0.0
     hand = Localizer(None, LocalizerConfig(method="handcrafted"))
     assert hand._doppler_beta() == 0.049
     assert Localizer(None, LocalizerConfig(method="handcrafted", motion_compensation=False))._doppler_beta() == 0.0
@@ -207,3 +214,19 @@ def test_refined_peak_finds_a_minimum_between_grid_points():
     # At the edge of the grid there is no parabola: the best candidate itself.
     edge = refined_peak(-offsets[..., 0], offsets, cfg)
     assert np.allclose(edge[:2], offsets[..., :2].reshape(-1, 2)[np.argmax(offsets[..., 0])])
+
+
+def test_best_candidate_on_the_border_is_at_edge(world):
+    """The scan fits best beyond the search range: the peak sits on the border and the match is
+    flagged, even when a flat posterior (high temperature) keeps its mean well inside."""
+    m = Matcher(RawEmbedder(spread_fraction=5.0))
+    predicted = Pose2(305.0, 295.0, 0.3)
+    m.set_map(window(world, predicted, 384), predicted)
+    truth = predicted @ Pose2(8.0, 1.0, 0.0)  # 8 m: beyond the +-6 m search
+    r = m.match(window(world, truth, 256), predicted)
+    assert abs(r.offset[0]) > 0.9 * m.cfg.search_m  # the reported (peak) offset is on the border
+    assert r.at_edge
+    inside = Matcher(RawEmbedder(spread_fraction=5.0))
+    inside.set_map(window(world, predicted, 384), predicted)
+    ok = inside.match(window(world, predicted @ Pose2(2.0, 1.0, 0.0), 256), predicted)
+    assert not ok.at_edge and abs(ok.offset[0] - 2.0) < 0.3

@@ -50,3 +50,24 @@ def test_map_store_entries_are_parsed_and_bad_ones_named():
                                                                          ("campus", 2): "/d/c=2"}
     with pytest.raises(BadInputError, match="PRESET:SEED=DIR"):
         parse_map_stores(["urban-1=/x"])
+
+
+def test_fine_tuning_records_its_parent(tmp_path):
+    """`rll train tracking --init` on a few simulated pairs: the weights load, and their record
+    carries the parent's record and the Doppler setting the localizer will follow."""
+    import yaml
+
+    from radar_lidar_loc.cli import main
+    from radar_lidar_loc.nn.tracking_net import DEFAULT_TRACKING_WEIGHTS, load_tracking_net, training_doppler_beta
+    from radar_lidar_loc.nn.weights import load_weights
+
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text("doppler_beta_s: 0.049\n")
+    out = tmp_path / "t.pt"
+    assert main(["train", "tracking", "--out", str(out), "--config", str(cfg), "--presets", "urban", "--seeds", "1",
+                 "--pairs", "4", "--val-pairs", "1", "--epochs", "1", "--init", str(DEFAULT_TRACKING_WEIGHTS)]) == 0
+    _, meta = load_tracking_net(out)
+    record = yaml.safe_load(meta["record"])
+    assert record["init_record"] == yaml.safe_load(load_weights(DEFAULT_TRACKING_WEIGHTS)[1]["record"])
+    assert training_doppler_beta(meta) == 0.049 and len(record["validation"]) == 2
+    assert (tmp_path / "t.yaml").is_file() and (tmp_path / "t_loss.png").is_file()

@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
         est = predicted
         # Two passes: the first pair has no velocity yet; re-match once with the estimate's own velocity.
         for _ in range(2 if vel is not None else 1):
-            # Doppler as the localizer does it (the shipped net expects the shift left in).
+            # Doppler as the localizer does it (undone unless the net was trained with it left in).
             beta = cfg.doppler_beta_s if vel is not None and matcher.embedder.doppler_corrected else 0.0
             matcher.set_map(radar_bev(prev_scan, res, mcfg.anchor_px, vel, beta), Pose2())
             m = matcher.match(radar_bev(scan, res, mcfg.radar_px, vel, beta), predicted)

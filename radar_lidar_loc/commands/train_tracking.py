@@ -114,10 +114,13 @@ def run(args: argparse.Namespace) -> int:
         train_set = make_pairs(train_gens, cfg.train_pairs, cfg, rng, bar)
         val_set = make_pairs(val_gens, cfg.val_pairs, cfg, rng, bar)
     net = TrackingNet(cfg.spec)
+    init_record = None
     if args.init:
         from radar_lidar_loc.nn.weights import load_into
 
-        load_into(net, args.init)
+        # The parent's record travels with the fine-tuned weights: the chain stays reproducible
+        # even when the parent file is later overwritten (as the shipped one is).
+        init_record = yaml.safe_load(load_into(net, args.init).get("record", "") or "null")
 
     def bar_factory(total, desc):
         return tqdm(total=total, desc=desc, unit="batch")
@@ -129,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
         "git_head": git_head,
         "config": config_to_dict(cfg),
         "init": str(args.init) if args.init else None,
+        "init_record": init_record,
         "train_seeds": list(cfg.train_seeds),
         "val_seeds": list(cfg.val_seeds),
         "eval_seeds_excluded": ">= 1000",

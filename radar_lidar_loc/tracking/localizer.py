@@ -82,7 +82,7 @@ class LocalizerConfig:
     doppler_beta_s: the radar's Doppler range shift (m per m/s of radial speed; Navtech CTS350-X
       0.049), undone with the de-skew's velocity for the handcrafted matcher and for tracking
       weights trained with the correction (their record's `doppler_beta_s` > 0); weights trained
-      without it (the shipped ones of 2026-12-13) get the shift left in, as in their training.
+      without it (e.g. the shipped ones before 2026-12-15) get the shift left in, as in their training.
     min_confidence: matches below this (1 - normalised entropy) are not used.
     lost_after_failures, lost_position_std_m: loss-of-track criteria (see module docstring).
     weak_ratio, baseline_scans: a match below weak_ratio x the median confidence of the last

@@ -351,8 +351,9 @@ class MatchResult:
     offset: delta (x m, y m, yaw rad) of the matched radar pose in the predicted radar frame.
     covariance: (3, 3) of the offset (m^2, m*rad, rad^2). pose: predicted @ offset (map frame).
     min_distance: smallest mean squared embedding distance; confidence: 1 - normalised entropy of
-    the candidate distribution (0 = flat, 1 = one candidate); at_edge: the mean lies in the outer
-    tenth of the search range (the true offset may be outside it); runtime_ms: wall time of match.
+    the candidate distribution (0 = flat, 1 = one candidate); at_edge: the mean (or, with
+    `peak_offset`, the reported peak) lies in the outer tenth of the search range (the true offset
+    may be outside it); runtime_ms: wall time of match.
     """
 
     offset: np.ndarray
@@ -429,11 +430,16 @@ class Matcher:
             post = posterior(d, temp, phi, cfg)
         mean = post.mean[0].double().numpy()
         cov = post.cov[0].double().numpy()
-        # Edge test on the posterior mean: mass near the search border, whichever offset is reported.
+        # Edge test on the posterior mean (mass near the search border), and with peak_offset on
+        # the reported peak too.
         edge = (max(abs(mean[0]), abs(mean[1])) > 0.9 * cfg.search_m
                 or abs(math.degrees(mean[2])) > 0.9 * cfg.search_deg)
         if cfg.peak_offset:
             peak = refined_peak(d[0].double().numpy(), post.offsets[0].double().numpy(), cfg)
+            # A best candidate on the border is no local optimum (the true one may lie beyond the
+            # range): a look-alike one street-period along a corridor shows up like this.
+            edge = edge or (max(abs(peak[0]), abs(peak[1])) > 0.9 * cfg.search_m
+                            or abs(math.degrees(peak[2])) > 0.9 * cfg.search_deg)
             cov = cov + np.outer(mean - peak, mean - peak)  # second moment about the peak
             mean = peak
         # A candidate grid cannot resolve below its own spacing: floor the variances accordingly.

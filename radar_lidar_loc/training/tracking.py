@@ -35,7 +35,13 @@ EVAL_SEED_MIN = 1000
 
 @dataclass
 class TrackingTrainConfig:
-    """Hyper-parameters of `rll train tracking` (defaults: the shipped weights' recipe)."""
+    """Hyper-parameters of `rll train tracking`.
+
+    The defaults are the first of the two stages that made the shipped weights (from scratch, on the
+    simulator's map windows); the second fine-tuned that net on built map stores with the Doppler
+    shift undone (`--init`, `doppler_beta_s: 0.049`, `--map-store`; the command is in the weights'
+    record, docs/tracking.md).
+    """
 
     presets: list[str] = field(default_factory=lambda: ["urban", "riverside", "campus"])
     train_seeds: list[int] = field(default_factory=lambda: [1, 2])
@@ -50,9 +56,9 @@ class TrackingTrainConfig:
     alpha: float = 0.5
     max_speed_mps: float = 12.0
     # Doppler range shift to undo in the training BEVs (s; the simulated radar's is 0.049). 0 (the
-    # shipped weights) leaves the shift in and the net learns its training speeds' average; the
-    # localizer then feeds it uncorrected scans (the weights' record says which). Retrained with
-    # 0.049 on 2026-12-15 (docs/tracking.md), urban tracking was worse: 0.30-0.70 m vs 0.24 m.
+    # first stage of the shipped weights) leaves the shift in and the net learns its training
+    # speeds' average; the localizer then feeds it uncorrected scans (the weights' record says
+    # which). The shipped weights' second stage used 0.049 (docs/tracking.md).
     doppler_beta_s: float = 0.0
     max_anchor_yaw_deg: float = 20.0
     offset_fraction: float = 0.92
