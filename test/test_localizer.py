@@ -191,7 +191,15 @@ def test_verification_refuses_look_alike_places_and_accepts_a_distinct_one():
     cands = ((0, 0.1, twin), (1, 0.2, Pose2(truth.x + 0.8, truth.y - 0.6, truth.yaw + 0.02)))
     gp = GlobalPose(twin, np.eye(3), 0.1, True, "", cands)
     assert loc.verify_hypotheses(scan, gp) is None
-    assert loc.last_verification.startswith("ambiguous: 2 places verified")
+    assert loc.last_verification.startswith("ambiguous: 2 places match")
+    # A bar between the two copies' confidences lets only one pass: still ambiguous (the other fits
+    # nearly as well), not an answer that is wrong half the time.
+    conf = sorted(loc._match_at(scan, h, refine=True)[0].confidence for h in (twin, truth))
+    assert conf[1] - conf[0] < 0.1 * conf[1]
+    assert conf[0] < conf[1]
+    loc.cfg.verify_min_confidence = 0.5 * (conf[0] + conf[1])
+    assert loc.verify_hypotheses(scan, gp) is None
+    assert loc.last_verification.startswith("ambiguous: 2 places match")
     # Without the twin's copy only the true place matches: its matched pose is the answer.
     w2 = w.copy()
     w2[700:1000] = 0.0

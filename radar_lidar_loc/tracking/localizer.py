@@ -28,8 +28,8 @@ Per scan (`process`):
    matched pose if the first landed at the search edge). A candidate passes with a match not at
    the edge, confidence >= `verify_ratio` x baseline (or `verify_min_confidence` before there is
    a baseline). The best passing candidate re-initialises the filter at the *matched* pose with
-   the match covariance, unless another passing candidate more than `verify_separation_m` away
-   comes within `verify_ambiguity_ratio` of its confidence (the answer is ambiguous); a confident
+   the match covariance, unless another candidate more than `verify_separation_m` away (passing or
+   not) comes within `verify_ambiguity_ratio` of its confidence (the answer is ambiguous); a confident
    but wrong global pose is thus refused. The initial pose from global localization goes through
    the same verification (`verify_hypotheses`, which the global_localizer node and
    `rll eval place-recognition` also use). While lost the filter still holds the dead-reckoned
@@ -126,6 +126,9 @@ class LocalizerConfig:
     # radar scans and among its top 10 for 72%; checking 10 places costs ~1 s on this CPU.
     verify_candidates: int = 10
     verify_ratio: float = 0.7
+    # Validation-seed drives (950, every 8th scan, tracking weights of 2026-12-15): 0.6 instead
+    # gave precision 100 / 98.5 / 100 % (urban / riverside / campus) instead of 100 / 95.9 / 100 %
+    # for 5-10 points less recall.
     verify_min_confidence: float = 0.5
     verify_separation_m: float = 10.0
     # A rival place as confident as the best within this ratio makes the answer ambiguous.
@@ -490,24 +493,26 @@ class Localizer:
             raise BadInputError("hypothesis verification needs the tracking matcher and a map")
         base = self.confidence_baseline
         need = self.cfg.verify_min_confidence if math.isnan(base) else self.cfg.verify_ratio * base
-        passed = []  # (confidence, base pose, covariance, hypothesis)
+        matched = []  # (confidence, base pose, covariance, hypothesis) of every match off the edge
         notes = []
         for hyp in self._hypotheses(gp):
             match, pose, cov = self._match_at(scan, hyp, refine=True)
             notes.append(f"({hyp.x:.1f}, {hyp.y:.1f}): confidence {match.confidence:.2f}"
                          + (" at edge" if match.at_edge else ""))
-            if not match.at_edge and match.confidence >= need:
-                passed.append((match.confidence, pose, cov, hyp))
+            if not match.at_edge:
+                matched.append((match.confidence, pose, cov, hyp))
         self.matcher.clear_map()  # the anchor is at the last hypothesis: refetch at the track
-        if not passed:
+        matched.sort(key=lambda t: -t[0])
+        if not matched or matched[0][0] < need:
             self.last_verification = f"no hypothesis verified (need confidence >= {need:.2f}): " + "; ".join(notes)
             return None
-        passed.sort(key=lambda t: -t[0])
-        best = passed[0]
-        rivals = [t for t in passed[1:] if t[1].distance(best[1]) > self.cfg.verify_separation_m
+        best = matched[0]
+        # Rivals need not pass the bar themselves: a place elsewhere that fits nearly as well makes
+        # the answer ambiguous either way (else raising the bar turns refusals into wrong answers).
+        rivals = [t for t in matched[1:] if t[1].distance(best[1]) > self.cfg.verify_separation_m
                   and t[0] >= self.cfg.verify_ambiguity_ratio * best[0]]
         if rivals:
-            self.last_verification = (f"ambiguous: {len(rivals) + 1} places verified "
+            self.last_verification = (f"ambiguous: {len(rivals) + 1} places match "
                                       f"(need confidence >= {need:.2f}): " + "; ".join(notes))
             return None
         self.last_verification = f"verified (need confidence >= {need:.2f}): " + "; ".join(notes)
