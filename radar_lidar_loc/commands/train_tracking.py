@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from radar_lidar_loc.errors import BadInputError
+from radar_lidar_loc.errors import BadInputError, BadWeightsError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -120,7 +120,10 @@ def run(args: argparse.Namespace) -> int:
 
         # The parent's record travels with the fine-tuned weights: the chain stays reproducible
         # even when the parent file is later overwritten (as the shipped one is).
-        init_record = yaml.safe_load(load_into(net, args.init).get("record", "") or "null")
+        try:
+            init_record = yaml.safe_load(load_into(net, args.init).get("record", "") or "null")
+        except yaml.YAMLError as exc:
+            raise BadWeightsError(f"weights file {args.init} has an unreadable record: {exc}") from exc
 
     def bar_factory(total, desc):
         return tqdm(total=total, desc=desc, unit="batch")
