@@ -45,7 +45,7 @@ def use_large_message_profile() -> None:
 
 
 def ros_environment(domain_id: int | None = None) -> dict[str, str]:
-    """Environment for node processes: loopback discovery, a domain id, the DDS profile."""
+    """Environment for node processes: loopback discovery, a domain id, the DDS profile, one torch thread."""
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     # An explicit id wins, then the caller's own ROS_DOMAIN_ID (the Makefile and CI set one per run),
@@ -55,7 +55,11 @@ def ros_environment(domain_id: int | None = None) -> dict[str, str]:
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(profile_path()))
     env["PYTHONUNBUFFERED"] = "1"
-    env.setdefault("RLL_TORCH_THREADS", "1")
+    # One torch thread per node, whatever the caller uses for itself (`make` exports 2 for offline
+    # work): several nodes share the cores, and with two threads each their OpenMP workers spin
+    # against each other. Measured in the demo on 2 cores: the global localizer's verification took
+    # 3.3-4.9 s with 2 threads and 0.8 s with 1.
+    env["RLL_TORCH_THREADS"] = "1"
     return env
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import random
 import signal
 import subprocess
@@ -25,15 +24,11 @@ def oxford_scan_paths() -> list[Path]:
 
 @pytest.fixture
 def ros_env() -> dict[str, str]:
-    """Environment for ROS processes of one test: loopback only, a domain of the test's own."""
-    env = dict(os.environ)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(random.randint(1, 100))
-    # Radar scans are 1.5 MB: the profile gives Fast DDS shared memory big enough for them.
-    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(REPO / "config" / "fastdds_large_messages.xml")
-    env["PYTHONUNBUFFERED"] = "1"
-    env.setdefault("RLL_TORCH_THREADS", "1")
-    return env
+    """Environment for ROS processes of one test: the nodes' own (loopback only, the large-message
+    DDS profile, one torch thread) on a domain of the test's own."""
+    from radar_lidar_loc.launching import ros_environment
+
+    return ros_environment(random.randint(1, 100))
 
 
 class Processes:
