@@ -100,6 +100,11 @@ class MatcherConfig:
     def search_deg(self) -> float:
         return self.rotation_steps * self.rotation_step_deg
 
+    def near_search_edge(self, offset: np.ndarray) -> bool:
+        """True when an offset (tx m, ty m, theta rad) lies in the outer tenth of the search range."""
+        return (max(abs(offset[0]), abs(offset[1])) > 0.9 * self.search_m
+                or abs(math.degrees(offset[2])) > 0.9 * self.search_deg)
+
 
 @dataclass
 class CandidatePosterior:
@@ -432,14 +437,12 @@ class Matcher:
         cov = post.cov[0].double().numpy()
         # Edge test on the posterior mean (mass near the search border), and with peak_offset on
         # the reported peak too.
-        edge = (max(abs(mean[0]), abs(mean[1])) > 0.9 * cfg.search_m
-                or abs(math.degrees(mean[2])) > 0.9 * cfg.search_deg)
+        edge = cfg.near_search_edge(mean)
         if cfg.peak_offset:
             peak = refined_peak(d[0].double().numpy(), post.offsets[0].double().numpy(), cfg)
             # A best candidate on the border is no local optimum (the true one may lie beyond the
             # range): a look-alike one street-period along a corridor shows up like this.
-            edge = edge or (max(abs(peak[0]), abs(peak[1])) > 0.9 * cfg.search_m
-                            or abs(math.degrees(peak[2])) > 0.9 * cfg.search_deg)
+            edge = edge or cfg.near_search_edge(peak)
             cov = cov + np.outer(mean - peak, mean - peak)  # second moment about the peak
             mean = peak
         # A candidate grid cannot resolve below its own spacing: floor the variances accordingly.
