@@ -148,5 +148,4 @@ map_stores_made_by: 'for S in 1 2 3 4, W in urban riverside campus: rll simulate
   --out /tmp/bt/WS/map'
 config_file: '/tmp/x/ft.yaml held one line: doppler_beta_s: 0.049 (see config)'
 note: init_record, map_stores_made_by and config_file were added to this record after
-  training (the trainer writes init_record itself since commit after c14e8c9); weights
-  untouched
+  training (the trainer writes init_record itself since commit a0584c0); weights untouched
