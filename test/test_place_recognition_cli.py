@@ -1,4 +1,4 @@
-"""`rll train place-recognition` / `rll eval place-recognition` refuse bad input with one line."""
+"""`rll train place-recognition` / `rll eval place-recognition`: bad input refused with one line; fine-tuning."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import subprocess
 import sys
 
 
-def _rll(*args: str) -> subprocess.CompletedProcess:
+def _rll(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "radar_lidar_loc.cli", *args], capture_output=True, text=True,
-                          timeout=120)
+                          timeout=timeout)
 
 
 def test_training_refuses_evaluation_seeds(tmp_path):
@@ -31,3 +31,37 @@ def test_eval_refuses_missing_inputs(tmp_path):
              "--json", str(tmp_path / "out.json"))
     assert r.returncode == 2 and "does not exist" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "out.json").exists()
+
+
+def test_fine_tuning_starts_from_init_and_records_the_parent(tmp_path):
+    """`--init`: training starts from the given weights (a tiny learning rate leaves them close to
+    the parent, far from a random network) and the record carries the parent's record."""
+    import yaml
+
+    from radar_lidar_loc.nn import weights as weight_io
+    from radar_lidar_loc.place_recognition.localizer import SHIPPED_WEIGHTS
+
+    out = tmp_path / "ft.pt"
+    r = _rll("train", "place-recognition", "--out", str(out), "--init", str(SHIPPED_WEIGHTS), "--presets", "campus",
+             "--seeds", "1", "--routes-per-world", "1", "--epochs", "1", "--lr", "1e-6", "--routes-per-batch", "1",
+             "--cache", str(tmp_path / "cache"), timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    record = yaml.safe_load(out.with_suffix(".yaml").read_text())
+    parent = yaml.safe_load(SHIPPED_WEIGHTS.with_suffix(".yaml").read_text())
+    assert record["init"]["weights_sha256_16"] == weight_io.weights_hash(SHIPPED_WEIGHTS)
+    assert record["init_record"]["command"] == parent["command"]
+    assert record["config"]["routes_per_batch"] == 1
+    new, _ = weight_io.load_weights(out)
+    old, _ = weight_io.load_weights(SHIPPED_WEIGHTS)
+    rel = max(float((new[k].float() - old[k].float()).norm() / (old[k].float().norm() + 1e-12))
+              for k in old if old[k].is_floating_point() and "running" not in k)
+    assert 0 < rel < 0.05, rel
+
+
+def test_fine_tuning_refuses_other_weights(tmp_path):
+    from radar_lidar_loc.nn.weights import WEIGHTS_DIR
+
+    r = _rll("train", "place-recognition", "--out", str(tmp_path / "w.pt"), "--init", str(WEIGHTS_DIR / "tracking.pt"),
+             "--seeds", "1")
+    assert r.returncode == 2 and "not a PlaceRecognitionNet" in r.stderr
+    assert not (tmp_path / "w.pt").exists()

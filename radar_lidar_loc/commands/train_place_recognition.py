@@ -67,10 +67,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=None, help="sample-rendering processes (default 2, niced)")
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--batch-places", type=int, default=None)
+    p.add_argument("--routes-per-batch", type=int, default=None,
+                   help="routes each batch draws its places from (default 2; more = more varied negatives)")
     p.add_argument("--lr", type=float, default=None)
     p.add_argument("--margin", type=float, default=None)
     p.add_argument("--hard-negative-fraction", type=float, default=None,
                    help="share of batch-hard negatives (the rest random valid ones), default 1")
+    p.add_argument("--init", type=Path, default=None,
+                   help="start from these place-recognition weights (fine-tuning) instead of random ones")
     p.add_argument("--cache", type=Path, default=None, help="sample cache folder (default: under the temp dir)")
     p.add_argument("--plot", type=Path, default=None, help="loss-curve PNG (default: next to --out)")
     p.add_argument("--force", action="store_true", help="overwrite an existing weights file")
@@ -87,7 +91,8 @@ def _config(args):
     over["presets"] = presets
     for name, attr in (("seeds", "train_seeds"), ("val_seed", "val_seed"), ("routes_per_world", "routes_per_world"),
                        ("workers", "workers"),
-                       ("epochs", "epochs"), ("batch_places", "batch_places"), ("lr", "lr"), ("margin", "margin"),
+                       ("epochs", "epochs"), ("batch_places", "batch_places"), ("routes_per_batch", "routes_per_batch"),
+                       ("lr", "lr"), ("margin", "margin"),
                        ("hard_negative_fraction", "hard_negative_fraction")):
         v = getattr(args, name)
         if v is not None:
@@ -99,8 +104,8 @@ def _config(args):
         if seed >= 1000 or seed == cfg.val_seed:
             raise BadInputError(f"--extra-worlds seed {seed} of {preset}: training seeds must be < 1000 and "
                                 f"differ from the validation seed {cfg.val_seed}")
-    if cfg.epochs < 1 or cfg.routes_per_world < 1 or cfg.workers < 1:
-        raise BadInputError("--epochs, --routes-per-world and --workers must be >= 1")
+    if cfg.epochs < 1 or cfg.routes_per_world < 1 or cfg.workers < 1 or cfg.routes_per_batch < 1:
+        raise BadInputError("--epochs, --routes-per-world, --routes-per-batch and --workers must be >= 1")
     return cfg
 
 
@@ -158,6 +163,31 @@ def _load_worlds(jobs, cfg, cache_dir: Path):
     return out
 
 
+def _init_model(path: Path):
+    """(network with the weights at `path`, the parent's record) for fine-tuning.
+
+    The record is the YAML beside the weights (what `rll train place-recognition` writes), else the
+    weights' own meta; it travels into the new record, so the chain stays reproducible even when
+    the parent file is later overwritten (as the shipped one is).
+    """
+    from radar_lidar_loc.errors import BadWeightsError
+    from radar_lidar_loc.nn import weights as weight_io
+    from radar_lidar_loc.nn.place_recognition_net import PlaceRecognitionNet
+
+    _, meta = weight_io.load_weights(path)
+    model = PlaceRecognitionNet.from_meta(meta)
+    weight_io.load_into(model, path)
+    rec_path = Path(path).with_suffix(".yaml")
+    if rec_path.is_file():
+        try:
+            record = yaml.safe_load(rec_path.read_text())
+        except yaml.YAMLError as exc:
+            raise BadWeightsError(f"the record {rec_path} of --init is not valid YAML: {exc}") from exc
+    else:
+        record = meta.get("training")
+    return model, record
+
+
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -169,6 +199,7 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not args.force:
         raise BadInputError(f"{out} exists: pass --force to overwrite it")
     weight_io.set_threads()
+    init_model, init_record = _init_model(args.init) if args.init else (None, None)
     cache_dir = args.cache or Path(tempfile.gettempdir()) / "rll_place_recognition_cache"
     cache_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -188,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
         return tqdm(total=total, desc=desc, unit="step", file=sys.stderr, leave=False)
 
     model, history = tp.train(cfg, train_set, val_set, progress_factory=bar_factory,
-                              log=lambda m: print(m, file=sys.stderr))
+                              log=lambda m: print(m, file=sys.stderr), model=init_model)
     t_total = time.perf_counter() - t_start
     command = "rll " + " ".join(sys.argv[1:]) if Path(sys.argv[0]).name in ("rll", "cli.py") else " ".join(sys.argv)
     record = {
@@ -201,6 +232,8 @@ def run(args: argparse.Namespace) -> int:
         "validation_worlds": [{"preset": p, "seed": cfg.val_seed} for p in cfg.presets],
         "evaluation_seeds": "1000 and above (never used in training)",
         "config": tp.config_record(cfg),
+        "init": {"path": str(args.init), "weights_sha256_16": weight_io.weights_hash(args.init)} if args.init else None,
+        "init_record": init_record,
         "epochs": [{"epoch": i + 1, "loss": round(history["epoch_loss"][i], 5),
                     "val_recall_at_1": {k: round(v, 2) for k, v in history["val"][i].items() if k != "n"},
                     "seconds": round(history["epoch_s"][i], 1)} for i in range(len(history["epoch_loss"]))],

@@ -357,8 +357,12 @@ def validate(model, val: PlaceSamples) -> dict[str, float]:
 
 
 def train(cfg: TrainConfig, train_set: PlaceSamples, val_set: PlaceSamples, progress_factory=None,
-          log=print) -> tuple[object, dict]:
-    """Train a PlaceRecognitionNet; returns (model, history with per-epoch loss and validation recall)."""
+          log=print, model=None) -> tuple[object, dict]:
+    """Train a PlaceRecognitionNet; returns (model, history with per-epoch loss and validation recall).
+
+    model: a PlaceRecognitionNet to fine-tune (its rings, sectors and range must be the samples');
+    None = a new one with random weights.
+    """
     import torch
 
     from radar_lidar_loc.nn.place_recognition_net import PlaceRecognitionNet, PlaceRecognitionNetConfig
@@ -366,8 +370,13 @@ def train(cfg: TrainConfig, train_set: PlaceSamples, val_set: PlaceSamples, prog
     sc = cfg.samples
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    net_cfg = PlaceRecognitionNetConfig(rings=sc.rings, sectors=sc.sectors, max_range_m=sc.max_range_m)
-    model = PlaceRecognitionNet(net_cfg)
+    if model is None:
+        model = PlaceRecognitionNet(PlaceRecognitionNetConfig(rings=sc.rings, sectors=sc.sectors,
+                                                              max_range_m=sc.max_range_m))
+    mc = model.config
+    if (mc.rings, mc.sectors, mc.max_range_m) != (sc.rings, sc.sectors, sc.max_range_m):
+        raise BadInputError(f"the network to fine-tune takes {mc.rings} x {mc.sectors} images to {mc.max_range_m} m, "
+                            f"the samples are {sc.rings} x {sc.sectors} to {sc.max_range_m} m")
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
     history: dict = {"step_loss": [], "epoch_loss": [], "val": [], "per_combination": [], "epoch_s": []}
