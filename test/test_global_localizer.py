@@ -261,3 +261,53 @@ def test_node_refuses_to_start_without_map_or_with_bad_weights(tmp_path, ros_env
     p = processes.python(NODE[:2], env)
     out, _ = p.communicate(timeout=60)
     assert p.returncode == 1 and "map_dir" in out
+
+
+@pytest.mark.slow
+def test_sequence_of_scans_linked_by_odometry(small_map):
+    """SequenceLocalizer on the real one-street map: query-day scans every 2 m with odometry; the
+    sequence answer is at least as often right as the newest scan's alone, confident answers are at
+    the right place, and odometry that contradicts the drive (scans placed the other way) costs accuracy."""
+    from radar_lidar_loc.mapping import MapStore
+    from radar_lidar_loc.place_recognition.sequence import SequenceConfig, SequenceLocalizer
+
+    src, gen, poses = small_map
+    gl = GlobalLocalizer(MapStore(src))
+    cfg = SequenceConfig(scans=5, step=2)
+    seq, wrong_way = SequenceLocalizer(gl, cfg), SequenceLocalizer(gl, cfg)
+    drive = [poses[i] @ Pose2(0.2, 0.5, math.radians(8.0)) for i in range(30, len(poses) - 30, 2)]
+    odom_origin = Pose2(-50.0, 20.0, 1.0)  # the odometry frame is not the map frame
+    seq_hits = single_hits = reversed_hits = n = confident = 0
+    with pytest.raises(BadInputError, match="add more"):
+        seq.localize()
+    for k, q in enumerate(drive):
+        scan = gen.radar_scan(q, day=1, rng=np.random.default_rng(300 + k))
+        image = gl.model.radar_image(scan)
+        odo = odom_origin @ drive[0].inverse() @ q
+        seq.add_image(image, odo)
+        # The same scans with each step's motion mirrored: the earlier scans land on the wrong side.
+        wrong_way.add_image(image, odom_origin @ Pose2(-(drive[0].inverse() @ q).x, 0.0, 0.0))
+        if not seq.ready:
+            assert len(seq) == k + 1
+            continue
+        n += 1
+        res = seq.localize()
+        assert res.covariance.shape == (3, 3) and len(res.candidates) >= 2
+        seq_hits += res.pose.distance(q) <= 3.0
+        single_hits += gl.localize_image(image).pose.distance(q) <= 3.0
+        reversed_hits += wrong_way.localize().pose.distance(q) <= 3.0
+        if res.confident:
+            confident += 1
+            # Never another place, and the error within 3 sigma of the reported covariance.
+            sigma = math.sqrt(np.linalg.eigvalsh(res.covariance[:2, :2]).max())
+            assert res.pose.distance(q) <= max(3.0, 3.0 * sigma), (res.reason, sigma)
+    assert n >= 20 and len(seq) == cfg.span
+    assert seq_hits >= single_hits and seq_hits >= 0.8 * n, (seq_hits, single_hits, n)
+    assert reversed_hits < seq_hits, (reversed_hits, seq_hits)
+    assert confident >= 1
+    with pytest.raises(BadInputError, match="not finite"):
+        seq.add_image(image, Pose2(float("nan"), 0.0, 0.0))
+    with pytest.raises(BadInputError, match="blank"):
+        seq.add_image(np.zeros_like(image), odo)
+    with pytest.raises(BadInputError, match="scans >= 2"):
+        SequenceConfig(scans=1)

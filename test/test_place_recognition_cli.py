@@ -65,3 +65,13 @@ def test_fine_tuning_refuses_other_weights(tmp_path):
              "--seeds", "1")
     assert r.returncode == 2 and "not a PlaceRecognitionNet" in r.stderr
     assert not (tmp_path / "w.pt").exists()
+
+
+def test_eval_refuses_bad_sequence_options(tmp_path):
+    base = ("eval", "place-recognition", "--map", str(tmp_path / "m"), "--query", str(tmp_path / "q"), "--json",
+            str(tmp_path / "o.json"))
+    r = _rll(*base, "--max-queries", "50")
+    assert r.returncode == 2 and "needs every radar scan" in r.stderr
+    r = _rll(*base, "--sequence", "1")
+    assert r.returncode == 2 and "--sequence must be 0 or >= 2" in r.stderr
+    assert not (tmp_path / "o.json").exists()

@@ -8,6 +8,11 @@ the threshold are left out (and counted). Scan Context and the shared embedding 
 queries in the same run. Prints a table like the paper's Table I and per-query latency; writes
 the JSON of contract 3 and a recall-vs-distance-threshold PNG.
 
+Sequences (`--sequence N`, default 12, every `--sequence-step` 3rd scan): each radar query is also
+localized from itself and the N - 1 earlier scans, linked by the query drive's wheel odometry
+(`place_recognition.sequence.SequenceLocalizer`); its top-1 counts as for R2L, and the JSON's
+additional `sequence` key holds it with the share of confident answers and their precision.
+
 Verification (`--verify-every N`): every N-th radar query is also localized the way the
 global_localizer node does by default: the embedding's top candidates are checked with the tracking
 matcher against the map (`GlobalLocalizer` with a tracking `Localizer` as verifier) and only a
@@ -50,17 +55,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--verify-every", type=int, default=4,
                    help="also run R2L with verification by the tracking matcher on every N-th radar query "
                         "(0 = skip; ~1 s per query)")
+    p.add_argument("--sequence", type=int, default=12,
+                   help="also run R2L on sequences of this many radar scans linked by the query drive's "
+                        "odometry (0 = skip; place_recognition/sequence.py)")
+    p.add_argument("--sequence-step", type=int, default=3, help="scans between two used scans of a sequence")
     p.add_argument("--tracking-weights", type=Path, default=None,
                    help="tracking weights for the verification (default: shipped)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
 
 def _radar_queries(session, max_queries: int, rings: int, sectors: int, max_range_m: float):
-    """(positions (Q, 2), images (Q, R, S), scans' conversion ms) of the query drive's radar scans."""
+    """(positions (Q, 2), images (Q, R, S), scans' conversion ms, stamps ns (Q,)) of the query drive's
+    radar scans with ground truth."""
     from tqdm import tqdm
 
 
-    xy, imgs, conv_ms = [], [], []
+    xy, imgs, conv_ms, stamps = [], [], [], []
     n = len(session)
     step = max(1, math.ceil(n / max_queries)) if max_queries > 0 else 1
     for i, frame in enumerate(tqdm(session.radar_frames(), total=n, desc="query radar scans", file=sys.stderr)):
@@ -74,7 +84,9 @@ def _radar_queries(session, max_queries: int, rings: int, sectors: int, max_rang
         pr = frame.gt @ b2r
         xy.append((pr.x, pr.y))
         imgs.append(img)
-    return np.asarray(xy, dtype=np.float64).reshape(-1, 2), np.asarray(imgs, dtype=np.float32), np.asarray(conv_ms)
+        stamps.append(frame.stamp_ns)
+    return (np.asarray(xy, dtype=np.float64).reshape(-1, 2), np.asarray(imgs, dtype=np.float32), np.asarray(conv_ms),
+            np.asarray(stamps, dtype=np.int64))
 
 
 def _lidar_queries(session_path: Path, spacing_m: float):
@@ -164,6 +176,46 @@ def _verification(store, session, args, db_xy: np.ndarray) -> dict:
             "query_ms": round(float(np.median(ms)), 1)}
 
 
+def _sequence(gl, session, args, stamps: np.ndarray, imgs: np.ndarray, xy: np.ndarray, keep: np.ndarray) -> dict:
+    """R2L from sequences of radar scans linked by the query drive's odometry (module docstring).
+
+    Every radar scan (in drive order) enters the sequence; the queries are the scans with a
+    keyframe within the threshold once a whole sequence lies behind them.
+    """
+    from radar_lidar_loc.datasets.session import TOPIC_ODOM
+    from radar_lidar_loc.geometry import Pose2, interpolate_poses
+    from radar_lidar_loc.place_recognition.sequence import SequenceConfig, SequenceLocalizer
+
+    if not session.has(TOPIC_ODOM):
+        raise BadInputError(f"query session {args.query} has no /odom for the sequence evaluation: pass --sequence 0")
+    o_st, o_poses, _ = session.odometry()
+    odo = interpolate_poses(o_st, o_poses, stamps)
+    seq = SequenceLocalizer(gl, SequenceConfig(scans=args.sequence, step=args.sequence_step))
+    e = session.info.base_to_radar
+    hits = answered = right = n = 0
+    ms = []
+    for i in range(len(imgs)):
+        seq.add_image(imgs[i], Pose2.from_array(odo[i]))
+        if not keep[i] or not seq.ready:
+            continue
+        gp = seq.localize(e)
+        n += 1
+        ms.append(gp.query_ms)
+        radar = gp.pose @ e
+        hit = math.hypot(radar.x - xy[i, 0], radar.y - xy[i, 1]) <= args.threshold
+        hits += hit
+        if gp.confident:
+            answered += 1
+            right += hit
+    if n == 0:
+        raise BadInputError("no radar query has a whole sequence behind it: lower --sequence or --sequence-step")
+    span = (seq.config.span - 1) * float(np.median(np.diff(stamps))) * 1e-9 if len(stamps) > 1 else 0.0
+    return {"R2L": round(100.0 * hits / n, 2), "answered_pct": round(100.0 * answered / n, 2),
+            "precision_pct": round(100.0 * right / answered, 2) if answered else float("nan"),
+            "queries": n, "scans": seq.config.scans, "step": seq.config.step, "span_s": round(span, 2),
+            "query_ms": round(float(np.median(ms)), 2)}
+
+
 def _recall(err_m: np.ndarray, threshold: float) -> float:
     return float(100.0 * np.mean(err_m <= threshold)) if len(err_m) else float("nan")
 
@@ -207,6 +259,11 @@ def run(args: argparse.Namespace) -> int:
         raise BadInputError(f"--verify-every must be >= 0, got {args.verify_every}")
     if not args.threshold > 0:
         raise BadInputError(f"--threshold must be positive, got {args.threshold}")
+    if args.sequence and args.max_queries:
+        raise BadInputError("the sequence evaluation needs every radar scan: drop --max-queries or pass --sequence 0")
+    if args.sequence < 0 or args.sequence == 1 or args.sequence_step < 1:
+        raise BadInputError(f"--sequence must be 0 or >= 2 and --sequence-step >= 1, got {args.sequence} and "
+                            f"{args.sequence_step}")
     if not args.query.exists():
         raise BadInputError(f"query session {args.query} does not exist")
     store = MapStore(args.map)
@@ -224,7 +281,7 @@ def run(args: argparse.Namespace) -> int:
     _, radar_db_desc = model.describe(kd.radar)
 
     session = Session(args.query)
-    r_xy, r_img, conv_ms = _radar_queries(session, args.max_queries, cfg.rings, cfg.sectors, cfg.max_range_m)
+    r_xy, r_img, conv_ms, r_stamps = _radar_queries(session, args.max_queries, cfg.rings, cfg.sectors, cfg.max_range_m)
     l_xy, l_occ, l_mh = _lidar_queries(args.query, spacing)
     if len(r_xy) == 0:
         raise BadInputError(f"query session {args.query} has no radar scans with ground truth")
@@ -232,6 +289,7 @@ def run(args: argparse.Namespace) -> int:
     th = args.threshold
     r_keep = _nearest_db_distance(r_xy, db_xy) <= th
     l_keep = _nearest_db_distance(l_xy, db_xy) <= th if len(l_xy) else np.zeros(0, bool)
+    sequence = _sequence(gl, session, args, r_stamps, r_img, r_xy, r_keep) if args.sequence else None
     r_xy, r_img, conv_ms = r_xy[r_keep], r_img[r_keep], conv_ms[r_keep]
     l_xy, l_occ, l_mh = l_xy[l_keep], l_occ[l_keep], l_mh[l_keep]
     print(f"database {len(db_xy)} keyframes; queries: {len(r_xy)} radar ({int((~r_keep).sum())} without a "
@@ -275,6 +333,8 @@ def run(args: argparse.Namespace) -> int:
         "methods": results,
         "query_ms": {k: round(float(np.median(v)), 3) for k, v in latency.items()},
     }
+    if sequence is not None:
+        doc["sequence"] = sequence
     verification = _verification(store, session, args, db_xy) if args.verify_every else None
     if verification is not None:
         doc["verification"] = verification
@@ -292,6 +352,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"{mode:6}{results['scan_context'][mode]:>14.2f}{results['shared_embedding'][mode]:>18.2f}   "
               f"{counts[mode]}")
     print(f"{'R2L*':6}{_recall(sc_r2l_occ, th):>14.2f}{'':>18}   (* Scan Context on lidar occupancy)")
+    if sequence is not None:
+        q = sequence
+        print(f"{'R2L+s':6}{'':>14}{q['R2L']:>18.2f}   {q['queries']} (+s: sequences of {q['scans']} scans every "
+              f"{q['step']}, {q['span_s']:.1f} s, linked by odometry; confident {q['answered_pct']:.1f}%, precision "
+              f"{q['precision_pct']:.1f}%, median {q['query_ms']:.1f} ms)")
     if verification is not None:
         v = verification
         print(f"{'R2L+v':6}{'':>14}{v['R2L']:>18.2f}   {v['queries']} (+v: top {v['candidates']} verified by the "

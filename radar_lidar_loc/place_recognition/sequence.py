@@ -1,0 +1,163 @@
+"""Place recognition over a short sequence of radar scans linked by odometry.
+
+One radar scan often matches a look-alike street elsewhere in a town better than its own place
+(docs/place_recognition.md: on urban drives the same network finds the map drive's *radar* scan of
+the right place for 97 % of the queries, its lidar keyframe for 74 %). A look-alike seldom stays
+one along the way there, so each of the newest scan's top candidates is scored by the whole
+sequence: the odometry between the scans puts every earlier scan at a position on the map relative
+to the candidate, and that scan's descriptor similarity to the keyframe nearest that position is
+added in. The candidate with the highest mean similarity wins, and the confidence test of
+`GlobalLocalizer` (best distance, ratio to the best place elsewhere) runs on the sequence's mean
+distances ``sqrt(2 - 2 mean similarity)``, with the sequence's own ratio bound.
+
+Frames: odometry poses are base_link in the odometry frame (m, rad); keyframe poses base_link in
+the map frame; the radar sits at `base_to_radar` in base_link.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from radar_lidar_loc.errors import BadInputError
+from radar_lidar_loc.geometry import Pose2
+from radar_lidar_loc.place_recognition.descriptors import estimate_yaw
+from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer, GlobalPose
+from radar_lidar_loc.radar import PolarScan
+
+
+@dataclass
+class SequenceConfig:
+    """How a sequence is formed and scored.
+
+    scans: scans in a sequence (the newest and `scans - 1` earlier ones).
+    step: scans from one used scan to the next (the radar turns at 4 Hz: 12 scans x 3 span 8.25 s).
+    candidates: top candidates of the newest scan that are scored.
+    match_radius_m: an earlier scan counts at the keyframe nearest its predicted position when
+        that keyframe lies within this distance; else it adds similarity 0 (the candidate predicts
+        a drive off the mapped roads).
+    max_ratio: best mean distance / that of the best candidate `separation_m` away must be below
+        this for a confident answer. Validation-seed drives (950): 0.95 (the single-scan bound)
+        answered 92.6 / 91.1 / 99.6 % (urban / riverside / campus) at 95.3 / 100 / 100 % precision,
+        0.9 answered 84.9 / 85.7 / 99.6 % at 99.2 / 100 / 100 %.
+    """
+
+    scans: int = 12
+    step: int = 3
+    candidates: int = 50
+    match_radius_m: float = 3.0
+    max_ratio: float = 0.9
+
+    def __post_init__(self) -> None:
+        if (self.scans < 2 or self.step < 1 or self.candidates < 1 or not self.match_radius_m > 0
+                or not self.max_ratio > 0):
+            raise BadInputError(f"sequence needs scans >= 2, step >= 1, candidates >= 1, match_radius_m > 0 and "
+                                f"max_ratio > 0, got {self.scans}, {self.step}, {self.candidates}, "
+                                f"{self.match_radius_m}, {self.max_ratio}")
+
+    @property
+    def span(self) -> int:
+        """Scans from the oldest used one to the newest, both included."""
+        return (self.scans - 1) * self.step + 1
+
+
+class SequenceLocalizer:
+    """Global localization from the latest `SequenceConfig.span` radar scans and their odometry.
+
+    Args:
+        localizer: the `GlobalLocalizer` whose network, keyframes and confidence parameters are
+            used (its verifier, if any, is not: verification stays with single scans).
+        config: `SequenceConfig`.
+    """
+
+    def __init__(self, localizer: GlobalLocalizer, config: SequenceConfig | None = None) -> None:
+        self.gl = localizer
+        self.config = config or SequenceConfig()
+        self._tree = cKDTree(localizer.poses[:, :2])
+        # (embedding (rings, sectors), descriptor (D,), base_link pose in odom) per scan, newest last
+        self._history: deque = deque(maxlen=self.config.span)
+
+    def __len__(self) -> int:
+        return len(self._history)
+
+    @property
+    def ready(self) -> bool:
+        return len(self._history) == self.config.span
+
+    def reset(self) -> None:
+        self._history.clear()
+
+    def add_image(self, image: np.ndarray, odom_pose: Pose2) -> None:
+        """Add a radar ring x sector image (rings, sectors) taken with base_link at `odom_pose`."""
+        if not np.all(np.isfinite(image)) or float(np.ptp(image)) == 0.0:
+            raise BadInputError("radar ring x sector image is blank or has non-finite values")
+        if not all(math.isfinite(v) for v in (odom_pose.x, odom_pose.y, odom_pose.yaw)):
+            raise BadInputError(f"odometry pose {odom_pose} is not finite")
+        emb, desc = self.gl.model.describe(image)
+        self._history.append((emb[0], desc[0], odom_pose))
+
+    def add(self, scan: PolarScan, odom_pose: Pose2) -> None:
+        """Add a radar scan (radar frame) taken with base_link at `odom_pose` in the odometry frame."""
+        self.add_image(self.gl.model.radar_image(scan), odom_pose)
+
+    def localize(self, base_to_radar: Pose2 = Pose2()) -> GlobalPose:
+        """Pose of base_link in the map frame at the newest scan, from the whole sequence."""
+        if not self.ready:
+            raise BadInputError(f"the sequence has {len(self._history)} of its {self.config.span} scans: add more")
+        t0 = time.perf_counter()
+        cfg, gcfg, gl = self.config, self.gl.config, self.gl
+        hist = list(self._history)
+        used = [hist[-1 - j * cfg.step] for j in range(cfg.scans)]  # newest first
+        emb0, desc0, odo0 = used[0]
+        idx, _ = gl.index.search(desc0, cfg.candidates)
+        radar_to_base = base_to_radar.inverse()
+        radar0 = odo0 @ base_to_radar
+        # Each earlier scan's radar pose relative to the newest one's, from odometry.
+        rel = [radar0.inverse() @ (odo @ base_to_radar) for _, _, odo in used[1:]]
+        descs = gl.index.descriptors
+        scores, poses = np.zeros(len(idx)), []
+        for c, k in enumerate(idx):
+            yaw, _ = estimate_yaw(emb0, gl.embeddings[k])
+            radar_map = Pose2.from_array(gl.poses[k]) @ Pose2(0.0, 0.0, yaw)  # the newest radar in the map
+            poses.append(radar_map @ radar_to_base)
+            total = float(descs[k] @ desc0)
+            pts = np.array([[(radar_map @ r).x, (radar_map @ r).y] for r in rel])
+            dist, near = self._tree.query(pts)
+            for (_, desc, _), d, kk in zip(used[1:], dist, near, strict=True):
+                if d <= cfg.match_radius_m:
+                    total += float(descs[kk] @ desc)
+            scores[c] = total / cfg.scans
+        order = np.argsort(-scores, kind="stable")
+        dist_seq = np.sqrt(np.maximum(2.0 - 2.0 * scores[order], 0.0))
+        xy = gl.poses[idx[order], :2]
+        d1 = float(dist_seq[0])
+        far = np.linalg.norm(xy - xy[0], axis=1) >= gcfg.separation_m
+        d_alt = float(dist_seq[far][0]) if far.any() else float(dist_seq[-1]) if len(dist_seq) > 1 else 2.0
+        ratio = d1 / max(d_alt, 1e-9)
+        confident = d1 <= gcfg.max_descriptor_distance and ratio <= cfg.max_ratio
+        cands = tuple((int(gl.ids[idx[o]]), float(dq), poses[o]) for o, dq in zip(order, dist_seq, strict=True))
+        if confident:
+            # As for one scan: the floor plus the spread of the candidates that score nearly as well
+            # (along a street the sequence fixes the place better than the position on it).
+            w = np.exp(-(dist_seq - d1) / gcfg.softmax_temperature)
+            w /= w.sum()
+            dxy = xy - xy[0]
+            cov = np.zeros((3, 3))
+            cov[:2, :2] = (w[:, None, None] * np.einsum("ki,kj->kij", dxy, dxy)).sum(axis=0) + np.eye(2) * gcfg.sigma_xy_m**2
+            cov[2, 2] = math.radians(gcfg.sigma_yaw_deg) ** 2
+            reason = (f"sequence of {cfg.scans} scans matched keyframe {cands[0][0]} (mean descriptor distance "
+                      f"{d1:.3f}, ratio {ratio:.2f} to the best candidate >= {gcfg.separation_m:.0f} m away)")
+        else:
+            cov = np.diag([gcfg.unconfident_sigma_xy_m**2] * 2 + [math.radians(gcfg.unconfident_sigma_yaw_deg) ** 2])
+            why = []
+            if d1 > gcfg.max_descriptor_distance:
+                why.append(f"best mean descriptor distance {d1:.3f} > {gcfg.max_descriptor_distance}")
+            if ratio > cfg.max_ratio:
+                why.append(f"not distinctive: ratio {ratio:.2f} > {cfg.max_ratio}")
+            reason = f"no confident match for the sequence of {cfg.scans} scans: " + "; ".join(why)
+        return GlobalPose(cands[0][2], cov, d1, bool(confident), reason, cands, (time.perf_counter() - t0) * 1e3)
