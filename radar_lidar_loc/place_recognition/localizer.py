@@ -84,6 +84,42 @@ class GlobalPose:
     query_ms: float = 0.0
 
 
+def confidence_test(dist: np.ndarray, xy: np.ndarray, cfg: GlobalLocalizerConfig, max_ratio: float,
+                    label: str = "descriptor distance") -> tuple[bool, np.ndarray, str]:
+    """The confidence test and covariance of candidates ranked best first.
+
+    Args:
+        dist: (k,) distances (unit-norm descriptor units), ascending; xy: (k, 2) their keyframe
+            positions (m, map frame); cfg: thresholds and sigmas; max_ratio: bound on the best
+            distance / the best distance of a candidate >= `cfg.separation_m` away; label: what
+            the distances are, for the account.
+    Returns:
+        (confident, (3, 3) covariance over x, y, yaw in m^2 / rad^2, account): a confident answer
+        gets the sigma floor plus the spread of the candidates that score nearly as well; an
+        unconfident one the `unconfident_*` sigmas and the reasons.
+    """
+    d1 = float(dist[0])
+    far = np.linalg.norm(xy - xy[0], axis=1) >= cfg.separation_m
+    # Without a far candidate in the top-k, the k-th distance bounds the best one elsewhere.
+    d_alt = float(dist[far][0]) if far.any() else float(dist[-1]) if len(dist) > 1 else 2.0
+    ratio = d1 / max(d_alt, 1e-9)
+    if d1 <= cfg.max_descriptor_distance and ratio <= max_ratio:
+        w = np.exp(-(dist - d1) / cfg.softmax_temperature)
+        w /= w.sum()
+        dxy = xy - xy[0]
+        cov = np.zeros((3, 3))
+        cov[:2, :2] = (w[:, None, None] * np.einsum("ki,kj->kij", dxy, dxy)).sum(axis=0) + np.eye(2) * cfg.sigma_xy_m**2
+        cov[2, 2] = math.radians(cfg.sigma_yaw_deg) ** 2
+        return True, cov, f"{label} {d1:.3f}, ratio {ratio:.2f} to the best candidate >= {cfg.separation_m:.0f} m away"
+    cov = np.diag([cfg.unconfident_sigma_xy_m**2] * 2 + [math.radians(cfg.unconfident_sigma_yaw_deg) ** 2])
+    why = []
+    if d1 > cfg.max_descriptor_distance:
+        why.append(f"best {label} {d1:.3f} > {cfg.max_descriptor_distance}")
+    if ratio > max_ratio:
+        why.append(f"not distinctive: ratio {ratio:.2f} > {max_ratio} to a candidate >= {cfg.separation_m:.0f} m away")
+    return False, cov, "; ".join(why)
+
+
 class EmbeddingModel:
     """Loaded place-recognition network: ring x sector images -> embeddings and descriptors."""
 
@@ -231,31 +267,7 @@ class GlobalLocalizer:
             kf = Pose2.from_array(self.poses[i])
             # The keyframe image is in its base_link frame; the query's radar sits rel_yaw from it.
             cands.append((int(self.ids[i]), float(d), kf @ Pose2(0.0, 0.0, rel_yaw) @ radar_to_base))
-        best_pose = cands[0][2]
-        d1 = float(dist[0])
-        xy = self.poses[idx, :2]
-        far = np.linalg.norm(xy - xy[0], axis=1) >= cfg.separation_m
-        # Without a far candidate in the top-k, the k-th distance bounds the best one elsewhere.
-        d_alt = float(dist[far][0]) if far.any() else float(dist[-1]) if len(dist) > 1 else 2.0
-        ratio = d1 / max(d_alt, 1e-9)
-        confident = d1 <= cfg.max_descriptor_distance and ratio <= cfg.max_ratio
-        if confident:
-            w = np.exp(-(dist - d1) / cfg.softmax_temperature)
-            w /= w.sum()
-            spread = (w[:, None, None] * np.einsum("ki,kj->kij", xy - xy[0], xy - xy[0])).sum(axis=0)
-            cov = np.zeros((3, 3))
-            cov[:2, :2] = spread + np.eye(2) * cfg.sigma_xy_m**2
-            cov[2, 2] = math.radians(cfg.sigma_yaw_deg) ** 2
-            reason = (f"matched keyframe {cands[0][0]} (descriptor distance {d1:.3f}, ratio {ratio:.2f} to the best "
-                      f"candidate >= {cfg.separation_m:.0f} m away)")
-        else:
-            cov = np.diag([cfg.unconfident_sigma_xy_m**2] * 2 + [math.radians(cfg.unconfident_sigma_yaw_deg) ** 2])
-            why = []
-            if d1 > cfg.max_descriptor_distance:
-                why.append(f"best descriptor distance {d1:.3f} > {cfg.max_descriptor_distance}")
-            if ratio > cfg.max_ratio:
-                why.append(f"not distinctive: ratio {ratio:.2f} > {cfg.max_ratio} to a candidate "
-                           f">= {cfg.separation_m:.0f} m away")
-            reason = "no confident match: " + "; ".join(why)
-        return GlobalPose(best_pose, cov, d1, bool(confident), reason, tuple(cands),
+        confident, cov, detail = confidence_test(dist, self.poses[idx, :2], cfg, cfg.max_ratio)
+        reason = (f"matched keyframe {cands[0][0]} ({detail})" if confident else "no confident match: " + detail)
+        return GlobalPose(cands[0][2], cov, float(dist[0]), confident, reason, tuple(cands),
                           (time.perf_counter() - t0) * 1e3)

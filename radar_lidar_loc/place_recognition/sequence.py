@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.place_recognition.descriptors import estimate_yaw
-from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer, GlobalPose
+from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer, GlobalPose, confidence_test
 from radar_lidar_loc.radar import PolarScan
 
 
@@ -134,30 +134,11 @@ class SequenceLocalizer:
             scores[c] = total / cfg.scans
         order = np.argsort(-scores, kind="stable")
         dist_seq = np.sqrt(np.maximum(2.0 - 2.0 * scores[order], 0.0))
-        xy = gl.poses[idx[order], :2]
-        d1 = float(dist_seq[0])
-        far = np.linalg.norm(xy - xy[0], axis=1) >= gcfg.separation_m
-        d_alt = float(dist_seq[far][0]) if far.any() else float(dist_seq[-1]) if len(dist_seq) > 1 else 2.0
-        ratio = d1 / max(d_alt, 1e-9)
-        confident = d1 <= gcfg.max_descriptor_distance and ratio <= cfg.max_ratio
+        # The single-scan test on the sequence's mean distances, with the sequence's ratio bound.
+        confident, cov, detail = confidence_test(dist_seq, gl.poses[idx[order], :2], gcfg, cfg.max_ratio,
+                                                 "mean descriptor distance")
         cands = tuple((int(gl.ids[idx[o]]), float(dq), poses[o]) for o, dq in zip(order, dist_seq, strict=True))
-        if confident:
-            # As for one scan: the floor plus the spread of the candidates that score nearly as well
-            # (along a street the sequence fixes the place better than the position on it).
-            w = np.exp(-(dist_seq - d1) / gcfg.softmax_temperature)
-            w /= w.sum()
-            dxy = xy - xy[0]
-            cov = np.zeros((3, 3))
-            cov[:2, :2] = (w[:, None, None] * np.einsum("ki,kj->kij", dxy, dxy)).sum(axis=0) + np.eye(2) * gcfg.sigma_xy_m**2
-            cov[2, 2] = math.radians(gcfg.sigma_yaw_deg) ** 2
-            reason = (f"sequence of {cfg.scans} scans matched keyframe {cands[0][0]} (mean descriptor distance "
-                      f"{d1:.3f}, ratio {ratio:.2f} to the best candidate >= {gcfg.separation_m:.0f} m away)")
-        else:
-            cov = np.diag([gcfg.unconfident_sigma_xy_m**2] * 2 + [math.radians(gcfg.unconfident_sigma_yaw_deg) ** 2])
-            why = []
-            if d1 > gcfg.max_descriptor_distance:
-                why.append(f"best mean descriptor distance {d1:.3f} > {gcfg.max_descriptor_distance}")
-            if ratio > cfg.max_ratio:
-                why.append(f"not distinctive: ratio {ratio:.2f} > {cfg.max_ratio}")
-            reason = f"no confident match for the sequence of {cfg.scans} scans: " + "; ".join(why)
-        return GlobalPose(cands[0][2], cov, d1, bool(confident), reason, cands, (time.perf_counter() - t0) * 1e3)
+        reason = (f"sequence of {cfg.scans} scans matched keyframe {cands[0][0]} ({detail})" if confident
+                  else f"no confident match for the sequence of {cfg.scans} scans: {detail}")
+        return GlobalPose(cands[0][2], cov, float(dist_seq[0]), confident, reason, cands,
+                          (time.perf_counter() - t0) * 1e3)
