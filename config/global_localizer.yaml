@@ -26,3 +26,9 @@ global_localizer:
     localizer.softmax_temperature: 0.02
     localizer.unconfident_sigma_xy_m: 100.0
     localizer.unconfident_sigma_yaw_deg: 180.0
+    use_sequence: true                        # with /odom: answer from the latest scans linked by odometry once there are enough
+    sequence.scans: 12                        # scans in a sequence ...
+    sequence.step: 3                          # ... every 3rd (12 x 3 at 4 Hz: the last 8.25 s)
+    sequence.candidates: 50                   # top candidates of the newest scan scored by the sequence
+    sequence.match_radius_m: 3.0              # an earlier scan counts at the keyframe nearest its predicted place, if this close
+    sequence.max_ratio: 0.9                   # best / best-elsewhere mean distance bound for a confident sequence answer

@@ -311,3 +311,42 @@ def test_sequence_of_scans_linked_by_odometry(small_map):
         seq.add_image(np.zeros_like(image), odo)
     with pytest.raises(BadInputError, match="scans >= 2"):
         SequenceConfig(scans=1)
+
+
+@pytest.mark.slow
+def test_node_answers_from_a_sequence_when_odometry_flows(small_map, tmp_path, ros_env, processes):
+    """The node pairs scans with /odom from a replayed session bag and, once its sequence is
+    full, answers a relocalize request from the sequence (checked by the verifier) near the truth."""
+    import subprocess
+    import sys
+
+    from radar_lidar_loc.datasets.session import SessionInfo, SessionWriter
+
+    mdir, gen, poses = small_map
+    env = _env(ros_env, 133)
+    bag = tmp_path / "drive"
+    drive = [poses[i] @ Pose2(0.2, 0.5, math.radians(8.0)) for i in range(30, 70, 2)]  # 20 scans, 2 m apart
+    t0 = 1_700_000_000_000_000_000
+    odom_origin = Pose2(-50.0, 20.0, 1.0)  # the odometry frame is not the map frame
+    with SessionWriter(bag, SessionInfo(radar=gen.radar_params, provenance={"source": "test"})) as w:
+        for k in range(len(drive) - 1):  # odometry at 20 Hz, from the first scan to the last
+            for j in range(5):
+                a = drive[k].interpolate(drive[k + 1], j / 5)
+                w.write_odom(t0 + (5 * k + j) * 50_000_000, odom_origin @ drive[0].inverse() @ a, (8.0, 0.0, 0.0))
+        w.write_odom(t0 + 5 * (len(drive) - 1) * 50_000_000, odom_origin @ drive[0].inverse() @ drive[-1], (8.0, 0.0, 0.0))
+        for k, q in enumerate(drive):
+            w.write_radar(gen.radar_scan(q, day=1, stamp_us=(t0 + k * 250_000_000) // 1000,
+                                         rng=np.random.default_rng(500 + k)))
+    node = processes.python([*NODE, "-p", f"map_dir:={mdir}", "-p", "sequence.scans:=5", "-p", "sequence.step:=2"],
+                            env)
+    player = processes.python(["-m", "radar_lidar_loc.ros.player_node", str(bag), "--rate", "0.5",
+                               "--wait-for-subscribers", "90"], env)
+    assert player.wait(timeout=180) == 0, player.stdout.read()
+    assert node.poll() is None
+    client = subprocess.run([sys.executable, "-c", TRIGGER_CLIENT], env=env, capture_output=True, text=True,
+                            timeout=120)
+    assert client.stdout.startswith("SUCCESS"), client.stdout + client.stderr
+    assert "from the sequence of 5 scans: verified" in client.stdout, client.stdout
+    x = float(client.stdout.split("pose x=")[1].split()[0])
+    y = float(client.stdout.split(" y=")[1].split()[0])
+    assert math.hypot(x - drive[-1].x, y - drive[-1].y) <= 3.0, client.stdout

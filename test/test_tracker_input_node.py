@@ -83,27 +83,30 @@ def test_global_pose_is_carried_by_odometry_or_refused_when_too_old():
 
 
 def test_odometry_lookup_interpolates_between_the_bracketing_messages():
-    """The tracker's odometry lookup (newest-first bracket search) equals interpolation over the
-    whole history, clamps just before it, extrapolates just after it, and refuses far stamps."""
-    from collections import deque
-    from types import SimpleNamespace
-
+    """The nodes' odometry lookup (`OdometryHistory`, newest-first bracket search) equals
+    interpolation over the whole history, clamps just before it, extrapolates just after it,
+    refuses far stamps and forgets the past on a time jump."""
     import numpy as np
 
     from radar_lidar_loc.geometry import Pose2, interpolate_poses
-    from radar_lidar_loc.ros.tracker_node import ODOM_MAX_GAP_NS, TrackerNode
+    from radar_lidar_loc.ros.common import ODOM_MAX_GAP_NS, OdometryHistory
 
     t0 = 1_700_000_000_000_000_000
     stamps = [t0 + k * 10_000_000 for k in range(2000)]  # 100 Hz for 20 s, a curving drive
     poses = [Pose2(0.1 * k, 0.002 * k * k / 100, (0.004 * k + 3.0) % (2 * np.pi) - np.pi) for k in range(2000)]
-    fake = SimpleNamespace(_odom=deque(zip(stamps, poses, strict=True)), diag=SimpleNamespace(count=lambda key: None))
+    hist = OdometryHistory(keep_ns=60 * 10**9)
+    for s, p in zip(stamps, poses, strict=True):
+        hist.add(s, p)
     rel = np.array([s - t0 for s in stamps], dtype=np.float64)
     arr = np.array([p.as_array() for p in poses])
     for q in (t0 + 3_333_333, t0 + 5_000_000_000, t0 + 19_985_000_000, stamps[1234]):
-        got = TrackerNode._odom_at(fake, q)
+        got = hist.at(q)
         want = interpolate_poses(rel, arr, np.array([float(q - t0)]))[0]
         np.testing.assert_allclose(got.as_array(), want, atol=1e-9)
-    assert TrackerNode._odom_at(fake, t0 - 1000).as_array().tolist() == poses[0].as_array().tolist()
-    assert TrackerNode._odom_at(fake, stamps[-1] + 5_000_000) is not None  # extrapolated
-    assert TrackerNode._odom_at(fake, stamps[-1] + ODOM_MAX_GAP_NS + 1) is None
-    assert TrackerNode._odom_at(fake, t0 - ODOM_MAX_GAP_NS - 1) is None
+    assert hist.at(t0 - 1000).as_array().tolist() == poses[0].as_array().tolist()
+    assert hist.at(stamps[-1] + 5_000_000) is not None  # extrapolated
+    assert hist.due(stamps[-1] + 5_000_000) and not hist.due(stamps[-1])
+    assert hist.at(stamps[-1] + ODOM_MAX_GAP_NS + 1) is None
+    assert hist.at(t0 - ODOM_MAX_GAP_NS - 1) is None
+    hist.add(t0, poses[0])  # older than the newest: a replay restarted
+    assert len(hist) == 1 and hist.last_stamp == t0

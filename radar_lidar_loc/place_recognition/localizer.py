@@ -231,8 +231,15 @@ class GlobalLocalizer:
         """Pose of base_link in the map frame from one radar scan (radar frame), with confidence."""
         t0 = time.perf_counter()
         image = self.model.radar_image(scan)
-        gp = self.localize_image(image, base_to_radar, t0)
-        return gp if self.verifier is None else self._verified(scan, gp, base_to_radar, t0)
+        return self.verify(scan, self.localize_image(image, base_to_radar, t0), base_to_radar, t0)
+
+    def verify(self, scan: PolarScan, gp: GlobalPose, base_to_radar: Pose2 = Pose2(),
+               t0: float | None = None) -> GlobalPose:
+        """`gp` (an answer for `scan`) checked by the verifier, whose decision replaces gp's; `gp`
+        itself without a verifier. `t0`: `time.perf_counter()` when the query began."""
+        if self.verifier is None:
+            return gp
+        return self._verified(scan, gp, base_to_radar, time.perf_counter() if t0 is None else t0)
 
     def _verified(self, scan: PolarScan, gp: GlobalPose, base_to_radar: Pose2, t0: float) -> GlobalPose:
         """The descriptor answer `gp` checked by the verifier (module docstring)."""

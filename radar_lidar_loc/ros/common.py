@@ -11,6 +11,7 @@ import math
 import sys
 import time
 import typing
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -30,7 +31,14 @@ from rclpy.qos import (
 
 from radar_lidar_loc.config import load_config
 from radar_lidar_loc.errors import BadInputError, RllError
-from radar_lidar_loc.geometry import Pose2, cov3_to_ros6x6, quaternion_to_yaw, ros6x6_to_cov3, yaw_to_quaternion
+from radar_lidar_loc.geometry import (
+    Pose2,
+    cov3_to_ros6x6,
+    interpolate_poses,
+    quaternion_to_yaw,
+    ros6x6_to_cov3,
+    yaw_to_quaternion,
+)
 from radar_lidar_loc.radar import PolarScan, RadarParams, decode_image, decode_png
 
 # ---------------------------------------------------------------------------------------- QoS
@@ -51,6 +59,15 @@ def latched_qos() -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
+
+
+# Deep best-effort queue (matches reliable and best-effort publishers): ~5 s of 20 Hz odometry, so
+# no message is dropped while a scan is being processed.
+ODOM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+# Odometry further than this from a scan's stamp is not used (it is extrapolated up to this far:
+# under load the player's and the driver's odometry arrive late, and a scan tracked without
+# odometry after a gap of 1-2 s is predicted metres off).
+ODOM_MAX_GAP_NS = 1_000_000_000
 
 # ---------------------------------------------------------------------------------------- time
 
@@ -282,3 +299,75 @@ def pose_from_msg(msg: PoseWithCovarianceStamped, expected_frame: str = "map") -
     if np.any(np.diag(cov3) < 0):
         raise BadInputError(f"pose covariance has negative variances {np.diag(cov3).tolist()}")
     return Pose2(p.x, p.y, quaternion_to_yaw(o.x, o.y, o.z, o.w)), cov3
+
+
+class OdometryHistory:
+    """Recent wheel odometry (base_link in the odom frame) by stamp, as a node receives it.
+
+    `at(stamp)` interpolates between the two messages around a scan's stamp (as the session
+    reader does offline), or extrapolates at constant velocity from the last two when the scan is
+    newer (messages of two topics arrive in any order), up to `ODOM_MAX_GAP_NS`. A stamp older
+    than the newest message clears the history (a time jump: a replay restarted).
+    """
+
+    def __init__(self, keep_ns: int) -> None:
+        self.keep_ns = int(keep_ns)
+        self._odom: deque[tuple[int, Pose2]] = deque(maxlen=100_000)  # the cap only bounds memory
+
+    def __len__(self) -> int:
+        return len(self._odom)
+
+    def clear(self) -> None:
+        self._odom.clear()
+
+    @property
+    def last_stamp(self) -> int | None:
+        return self._odom[-1][0] if self._odom else None
+
+    def add_msg(self, msg) -> int:
+        """Add a `nav_msgs/Odometry`; returns its stamp (ns). Non-finite poses: BadInputError."""
+        p, o = msg.pose.pose.position, msg.pose.pose.orientation
+        if not all(math.isfinite(v) for v in (p.x, p.y, o.x, o.y, o.z, o.w)):
+            raise BadInputError("/odom message with NaN or infinite pose")
+        stamp = stamp_to_ns(msg.header.stamp)
+        self.add(stamp, Pose2(p.x, p.y, quaternion_to_yaw(o.x, o.y, o.z, o.w)))
+        return stamp
+
+    def add(self, stamp_ns: int, pose: Pose2) -> None:
+        if self._odom and stamp_ns < self._odom[-1][0]:
+            self._odom.clear()  # time jump: old odometry is of no use
+        self._odom.append((stamp_ns, pose))
+        while stamp_ns - self._odom[0][0] > self.keep_ns:
+            self._odom.popleft()
+
+    def due(self, stamp_ns: int) -> bool:
+        """True when odometry is flowing but has not reached `stamp_ns` yet (it will shortly)."""
+        last = self.last_stamp
+        return last is not None and last < stamp_ns <= last + ODOM_MAX_GAP_NS
+
+    def at(self, stamp_ns: int) -> Pose2 | None:
+        """Odometry pose at `stamp_ns` (class docstring); None when missing or too far away."""
+        if len(self._odom) < 2:
+            return None
+        (s0, p0), (s1, p1) = self._odom[-2], self._odom[-1]
+        if stamp_ns > s1:
+            if stamp_ns - s1 > ODOM_MAX_GAP_NS or s1 <= s0:
+                return None
+            step = p0.inverse() @ p1
+            f = (stamp_ns - s1) / (s1 - s0)
+            return p1 @ Pose2(step.x * f, step.y * f, step.yaw * f)
+        first = self._odom[0][0]
+        if stamp_ns < first - ODOM_MAX_GAP_NS:
+            return None
+        if stamp_ns <= first:
+            return self._odom[0][1]
+        # The bracketing pair, searched from the newest end (scans and carried poses are recent):
+        # per scan this costs a few steps, not a pass over the whole history.
+        j = len(self._odom) - 2
+        while self._odom[j][0] > stamp_ns:
+            j -= 1
+        (sa, pa), (sb, pb) = self._odom[j], self._odom[j + 1]
+        # Relative times, as the session reader: float64 cannot hold UNIX nanoseconds exactly.
+        return Pose2.from_array(interpolate_poses(np.array([0.0, float(sb - sa)]),
+                                                  np.array([pa.as_array(), pb.as_array()]),
+                                                  np.array([float(stamp_ns - sa)]))[0])

@@ -10,25 +10,38 @@ the following scans. With `verify` (default), the top `verify_candidates` places
 the tracking matcher against the map (`GlobalLocalizer`'s verifier, docs/place_recognition.md) and
 only a verified place is published, with the match's covariance. Bad scans are rejected with a
 throttled log line and counted. Missing map or bad weights: one clear line and exit code 1 at start.
+
+With `use_sequence` (default) and wheel odometry on `/odom` (`nav_msgs/Odometry`, optional), each
+scan also enters a `SequenceLocalizer` once odometry has reached its stamp (interpolated there, as
+offline); when the sequence is full, localization answers from the sequence's newest scan
+(docs/place_recognition.md, "Sequences"). A confident sequence answer has its place checked and
+refined by the verifier (that place only: the sequence has already told it from the look-alikes);
+an unconfident one hands all its candidates to the verifier, as a single scan does.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from collections import deque
+from dataclasses import dataclass, field, replace
 
 from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CompressedImage, Image
 from std_srvs.srv import Trigger
 
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.nn.weights import load_weights
-from radar_lidar_loc.place_recognition.localizer import SHIPPED_WEIGHTS, GlobalLocalizerConfig
+from radar_lidar_loc.place_recognition.localizer import SHIPPED_WEIGHTS, GlobalLocalizerConfig, GlobalPose
+from radar_lidar_loc.place_recognition.sequence import SequenceConfig, SequenceLocalizer
 from radar_lidar_loc.radar import PolarScan, RadarInputConfig
 from radar_lidar_loc.ros.common import (
+    ODOM_MAX_GAP_NS,
+    ODOM_QOS,
     DiagnosticsReporter,
+    OdometryHistory,
     ThrottledLog,
     declare_config,
     latched_qos,
@@ -51,7 +64,8 @@ class GlobalLocalizerNodeConfig:
     after an unconfident answer, try again on each following scan until one is confident.
     verify: check the top candidates with the tracking matcher (`tracking_weights`, '' = shipped)
     and publish only a verified place; verify_candidates: how many distinct places are checked
-    (~0.1 s each on a 2-core CPU).
+    (~0.1 s each on a 2-core CPU). use_sequence: with odometry on /odom, answer from a sequence of
+    scans once it is full (`sequence`: its `SequenceConfig`).
     """
 
     map_dir: str = ""
@@ -65,6 +79,8 @@ class GlobalLocalizerNodeConfig:
     base_to_radar_yaw: float = 0.0
     retry_until_confident: bool = True
     localizer: GlobalLocalizerConfig = field(default_factory=GlobalLocalizerConfig)
+    use_sequence: bool = True
+    sequence: SequenceConfig = field(default_factory=SequenceConfig)
 
     def __post_init__(self) -> None:
         if not self.map_dir:
@@ -118,6 +134,15 @@ class GlobalLocalizerNode:
         self.node.create_service(Trigger, "~/relocalize", self._on_relocalize)
         self._latest: tuple[int, PolarScan] | None = None
         self._pending = True  # localize on the first scan
+        self.sequence = SequenceLocalizer(self.localizer, self.cfg.sequence) if self.cfg.use_sequence else None
+        self._odom = OdometryHistory(5 * ODOM_MAX_GAP_NS)
+        # Scans waiting for odometry to reach their stamp, and the newest scan in the sequence.
+        self._unpaired: deque[tuple[int, PolarScan]] = deque(maxlen=self.cfg.sequence.span)
+        self._seq_newest: tuple[int, PolarScan] | None = None
+        self.diag.count("odom_rejected", 0)
+        self.diag.set("sequence_scans", 0)
+        if self.sequence is not None:
+            self.node.create_subscription(Odometry, "/odom", self._on_odom, ODOM_QOS)
         self.node.get_logger().info(
             f"global_localizer: {len(self.localizer)} keyframes from {self.cfg.map_dir}, weights "
             f"{self.localizer.model.path.name} ({self.localizer.model.hash}), ready in "
@@ -145,8 +170,37 @@ class GlobalLocalizerNode:
             return
         self.diag.count("scans_received")
         self._latest = (stamp_ns, scan)
+        if self.sequence is not None:
+            self._unpaired.append((stamp_ns, scan))
+            self._pair()
         if self._pending:
             self._localize()
+
+    def _on_odom(self, msg: Odometry) -> None:
+        try:
+            self._odom.add_msg(msg)
+        except BadInputError as exc:
+            self.diag.count("odom_rejected")
+            self.log.warn("odom", f"rejected {exc}")
+            return
+        self._pair()
+
+    def _pair(self) -> None:
+        """Move the scans that odometry has reached into the sequence, at their odometry poses."""
+        while self._unpaired and self._odom.last_stamp is not None and self._unpaired[0][0] <= self._odom.last_stamp:
+            stamp_ns, scan = self._unpaired.popleft()
+            pose = self._odom.at(stamp_ns)
+            if pose is None:
+                continue  # a gap in the odometry: this scan stays out
+            if self._seq_newest is not None and stamp_ns <= self._seq_newest[0]:
+                self.sequence.reset()  # time jump (a replay restarted): the old scans are of no use
+            try:
+                self.sequence.add(scan, pose)
+            except BadInputError as exc:
+                self._reject(exc)
+                continue
+            self._seq_newest = (stamp_ns, scan)
+            self.diag.set("sequence_scans", len(self.sequence))
 
     def _reject(self, exc: Exception) -> None:
         self.diag.count("scans_rejected")
@@ -159,7 +213,11 @@ class GlobalLocalizerNode:
             return False, "no radar scan received yet: publish /radar/polar first"
         stamp_ns, scan = self._latest
         try:
-            result = self.localizer.localize(scan, self.base_to_radar)
+            if self._sequence_ready(stamp_ns):
+                stamp_ns, scan = self._seq_newest
+                result = self._localize_sequence(scan)
+            else:
+                result = self.localizer.localize(scan, self.base_to_radar)
         except BadInputError as exc:
             self._reject(exc)
             self._latest = None
@@ -185,6 +243,23 @@ class GlobalLocalizerNode:
         self.diag.status(DiagnosticsReporter.OK, "localized: " + text)
         self.node.get_logger().info(f"global localization published: {text} ({result.query_ms:.0f} ms)")
         return True, text
+
+    def _sequence_ready(self, latest_ns: int) -> bool:
+        """A full sequence whose newest scan is recent (odometry lags the radar by little)."""
+        return (self.sequence is not None and self.sequence.ready and self._seq_newest is not None
+                and latest_ns - self._seq_newest[0] <= ODOM_MAX_GAP_NS)
+
+    def _localize_sequence(self, scan: PolarScan) -> GlobalPose:
+        """The sequence's answer for its newest scan, checked by the verifier (module docstring)."""
+        t0 = time.perf_counter()
+        gp = self.sequence.localize(self.base_to_radar)
+        if gp.confident:
+            # The sequence told the place from its look-alikes: the matcher checks that place only.
+            best = gp.candidates[0][2]
+            near = tuple(c for c in gp.candidates if c[2].distance(best) < self.cfg.localizer.separation_m)
+            gp = replace(gp, candidates=near)
+        result = self.localizer.verify(scan, gp, self.base_to_radar, t0)
+        return replace(result, reason=f"from the sequence of {self.cfg.sequence.scans} scans: {result.reason}")
 
     def _on_relocalize(self, request, response):
         response.success, response.message = self._localize()

@@ -42,21 +42,22 @@ from __future__ import annotations
 import math
 import re
 import time
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import OccupancyGrid, Odometry
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image
 from std_srvs.srv import Trigger
 
 from radar_lidar_loc.errors import BadInputError, RllError
-from radar_lidar_loc.geometry import Pose2, interpolate_poses, quaternion_to_yaw
+from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.radar import PolarScan, RadarInputConfig
 from radar_lidar_loc.ros.common import (
+    ODOM_MAX_GAP_NS,
+    ODOM_QOS,
     DiagnosticsReporter,
+    OdometryHistory,
     ThrottledLog,
     declare_config,
     latched_qos,
@@ -72,14 +73,6 @@ from radar_lidar_loc.ros.common import (
 )
 from radar_lidar_loc.tracking.localizer import STATUS_LOST, Localizer, LocalizerConfig
 from radar_lidar_loc.tracking.occupancy_window import OccupancyGridMap
-
-# Deep best-effort queue (matches reliable and best-effort publishers): ~5 s of 20 Hz odometry, so
-# no message is dropped while a scan is being tracked.
-ODOM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
-# Odometry further than this from a scan's stamp is not used (it is extrapolated up to this far:
-# under load the player's and the driver's odometry arrive late, and a scan tracked without
-# odometry after a gap of 1-2 s is predicted metres off).
-ODOM_MAX_GAP_NS = 1_000_000_000
 
 
 @dataclass
@@ -184,9 +177,8 @@ class TrackerNode:
         self.localizer = Localizer(map_source, self.cfg.localizer, self.global_source, base_to_radar=self.base_to_radar)
         self.localizer.warm_up()
         # Odometry history by time, not count: a global pose up to global_pose_max_carry_s old is
-        # carried by it whatever the driver's rate (the cap only bounds memory).
-        self._odom: deque[tuple[int, Pose2]] = deque(maxlen=100_000)
-        self._odom_keep_ns = int((self.cfg.global_pose_max_carry_s + 1.0) * 1e9) + ODOM_MAX_GAP_NS
+        # carried by it whatever the driver's rate.
+        self._odom = OdometryHistory(int((self.cfg.global_pose_max_carry_s + 1.0) * 1e9) + ODOM_MAX_GAP_NS)
         # A scan waiting for the odometry that brackets its stamp: (stamp, scan, header stamp, wall s).
         self._pending: tuple[int, PolarScan, object, float] | None = None
         # The last scan that found no initial pose, tracked again when its global pose arrives.
@@ -250,27 +242,14 @@ class TrackerNode:
         self.on_scan(stamp_ns, scan, msg.header.stamp)
 
     def _on_odom(self, msg: Odometry) -> None:
-        p, o = msg.pose.pose.position, msg.pose.pose.orientation
-        vals = (p.x, p.y, o.x, o.y, o.z, o.w)
-        if not all(math.isfinite(v) for v in vals):
+        try:
+            stamp = self._odom.add_msg(msg)
+        except BadInputError as exc:
             self.diag.count("odom_rejected")
-            self.log.warn("odom", "rejected /odom message with NaN or infinite pose")
+            self.log.warn("odom", f"rejected {exc}")
             return
-        stamp = stamp_to_ns(msg.header.stamp)
-        if self._odom and stamp < self._odom[-1][0]:
-            self._odom.clear()  # time jump: old odometry is of no use
-        self._odom.append((stamp, Pose2(p.x, p.y, quaternion_to_yaw(o.x, o.y, o.z, o.w))))
-        while stamp - self._odom[0][0] > self._odom_keep_ns:
-            self._odom.popleft()
         if self._pending is not None and stamp >= self._pending[0]:
             self._flush_pending()  # the scan's stamp is bracketed now: interpolate, as offline
-
-    def _odom_due(self, stamp_ns: int) -> bool:
-        """True when odometry is flowing but has not reached `stamp_ns` yet (it will shortly)."""
-        if not self._odom:
-            return False
-        last = self._odom[-1][0]
-        return last < stamp_ns <= last + ODOM_MAX_GAP_NS
 
     def _on_wait_timer(self) -> None:
         if self._pending is not None and time.monotonic() - self._pending[3] > self.cfg.odom_wait_s:
@@ -283,33 +262,11 @@ class TrackerNode:
         self._track(stamp_ns, scan, stamp_msg)
 
     def _odom_at(self, stamp_ns: int) -> Pose2 | None:
-        """Odometry pose at a scan stamp: interpolated, or extrapolated at constant velocity from
-        the last two messages when the scan is newer (messages of two topics arrive in any order);
-        None when odometry is missing or more than ODOM_MAX_GAP_NS away from the stamp."""
-        if len(self._odom) < 2:
-            return None
-        (s0, p0), (s1, p1) = self._odom[-2], self._odom[-1]
-        if stamp_ns > s1:
-            if stamp_ns - s1 > ODOM_MAX_GAP_NS or s1 <= s0:
-                return None
+        """Odometry pose at a scan stamp (`OdometryHistory.at`), counting extrapolations."""
+        pose = self._odom.at(stamp_ns)
+        if pose is not None and stamp_ns > self._odom.last_stamp:
             self.diag.count("odom_extrapolated")
-            step = p0.inverse() @ p1
-            f = (stamp_ns - s1) / (s1 - s0)
-            return p1 @ Pose2(step.x * f, step.y * f, step.yaw * f)
-        first = self._odom[0][0]
-        if stamp_ns < first - ODOM_MAX_GAP_NS:
-            return None
-        if stamp_ns <= first:
-            return self._odom[0][1]
-        # The bracketing pair, searched from the newest end (scans and carried poses are recent):
-        # per scan this costs a few steps, not a pass over the whole history.
-        j = len(self._odom) - 2
-        while self._odom[j][0] > stamp_ns:
-            j -= 1
-        (sa, pa), (sb, pb) = self._odom[j], self._odom[j + 1]
-        # Relative times, as the session reader: float64 cannot hold UNIX nanoseconds exactly.
-        return Pose2.from_array(interpolate_poses(np.array([0.0, float(sb - sa)]), np.array([pa.as_array(), pb.as_array()]),
-                                                  np.array([float(stamp_ns - sa)]))[0])
+        return pose
 
     def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
         try:
@@ -375,7 +332,7 @@ class TrackerNode:
             return
         if self._pending is not None:
             self._flush_pending()  # a newer scan is here: the older one waits no longer
-        if self._odom_due(stamp_ns):
+        if self._odom.due(stamp_ns):
             self._pending = (stamp_ns, scan, stamp_msg, time.monotonic())
             return
         self._track(stamp_ns, scan, stamp_msg)
