@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -70,8 +70,8 @@ class SequenceLocalizer:
     """Global localization from the latest `SequenceConfig.span` radar scans and their odometry.
 
     Args:
-        localizer: the `GlobalLocalizer` whose network, keyframes and confidence parameters are
-            used (its verifier, if any, is not: verification stays with single scans).
+        localizer: the `GlobalLocalizer` whose network, keyframes, confidence parameters and
+            verifier (when `localize` gets the newest scan) are used.
         config: `SequenceConfig`.
     """
 
@@ -105,11 +105,29 @@ class SequenceLocalizer:
         """Add a radar scan (radar frame) taken with base_link at `odom_pose` in the odometry frame."""
         self.add_image(self.gl.model.radar_image(scan), odom_pose)
 
-    def localize(self, base_to_radar: Pose2 = Pose2()) -> GlobalPose:
-        """Pose of base_link in the map frame at the newest scan, from the whole sequence."""
+    def localize(self, base_to_radar: Pose2 = Pose2(), scan: PolarScan | None = None) -> GlobalPose:
+        """Pose of base_link in the map frame at the newest scan, from the whole sequence.
+
+        With the newest scan as `scan` and a verifier on the `GlobalLocalizer`, the answer is
+        checked by it: a confident sequence answer hands over only its place (the candidates within
+        `separation_m`: the sequence has already told it from the look-alikes), an unconfident one
+        all its candidates, as a single scan does; the verifier's decision is the answer.
+        """
+        t0 = time.perf_counter()
+        gp = self._sequence_answer(base_to_radar, t0)
+        if scan is None or self.gl.verifier is None:
+            return gp
+        if gp.confident:
+            best = gp.candidates[0][2]
+            gp = replace(gp, candidates=tuple(c for c in gp.candidates
+                                              if c[2].distance(best) < self.gl.config.separation_m))
+        result = self.gl.verify(scan, gp, base_to_radar, t0)
+        return replace(result, reason=f"from the sequence of {self.config.scans} scans: {result.reason}")
+
+    def _sequence_answer(self, base_to_radar: Pose2, t0: float) -> GlobalPose:
+        """The sequence's own answer (module docstring), before any verification."""
         if not self.ready:
             raise BadInputError(f"the sequence has {len(self._history)} of its {self.config.span} scans: add more")
-        t0 = time.perf_counter()
         cfg, gcfg, gl = self.config, self.gl.config, self.gl
         hist = list(self._history)
         used = [hist[-1 - j * cfg.step] for j in range(cfg.scans)]  # newest first

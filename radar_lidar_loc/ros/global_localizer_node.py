@@ -14,9 +14,8 @@ throttled log line and counted. Missing map or bad weights: one clear line and e
 With `use_sequence` (default) and wheel odometry on `/odom` (`nav_msgs/Odometry`, optional), each
 scan also enters a `SequenceLocalizer` once odometry has reached its stamp (interpolated there, as
 offline); when the sequence is full, localization answers from the sequence's newest scan
-(docs/place_recognition.md, "Sequences"). A confident sequence answer has its place checked and
-refined by the verifier (that place only: the sequence has already told it from the look-alikes);
-an unconfident one hands all its candidates to the verifier, as a single scan does.
+(docs/place_recognition.md, "Sequences"), checked by the verifier as `SequenceLocalizer.localize`
+does it.
 """
 
 from __future__ import annotations
@@ -24,7 +23,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
@@ -34,7 +33,7 @@ from std_srvs.srv import Trigger
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.nn.weights import load_weights
-from radar_lidar_loc.place_recognition.localizer import SHIPPED_WEIGHTS, GlobalLocalizerConfig, GlobalPose
+from radar_lidar_loc.place_recognition.localizer import SHIPPED_WEIGHTS, GlobalLocalizerConfig
 from radar_lidar_loc.place_recognition.sequence import SequenceConfig, SequenceLocalizer
 from radar_lidar_loc.radar import PolarScan, RadarInputConfig
 from radar_lidar_loc.ros.common import (
@@ -215,7 +214,7 @@ class GlobalLocalizerNode:
         try:
             if self._sequence_ready(stamp_ns):
                 stamp_ns, scan = self._seq_newest
-                result = self._localize_sequence(scan)
+                result = self.sequence.localize(self.base_to_radar, scan)
             else:
                 result = self.localizer.localize(scan, self.base_to_radar)
         except BadInputError as exc:
@@ -248,18 +247,6 @@ class GlobalLocalizerNode:
         """A full sequence whose newest scan is recent (odometry lags the radar by little)."""
         return (self.sequence is not None and self.sequence.ready and self._seq_newest is not None
                 and latest_ns - self._seq_newest[0] <= ODOM_MAX_GAP_NS)
-
-    def _localize_sequence(self, scan: PolarScan) -> GlobalPose:
-        """The sequence's answer for its newest scan, checked by the verifier (module docstring)."""
-        t0 = time.perf_counter()
-        gp = self.sequence.localize(self.base_to_radar)
-        if gp.confident:
-            # The sequence told the place from its look-alikes: the matcher checks that place only.
-            best = gp.candidates[0][2]
-            near = tuple(c for c in gp.candidates if c[2].distance(best) < self.cfg.localizer.separation_m)
-            gp = replace(gp, candidates=near)
-        result = self.localizer.verify(scan, gp, self.base_to_radar, t0)
-        return replace(result, reason=f"from the sequence of {self.cfg.sequence.scans} scans: {result.reason}")
 
     def _on_relocalize(self, request, response):
         response.success, response.message = self._localize()
