@@ -73,6 +73,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--margin", type=float, default=None)
     p.add_argument("--hard-negative-fraction", type=float, default=None,
                    help="share of batch-hard negatives (the rest random valid ones), default 1")
+    p.add_argument("--base-channels", type=int, default=None,
+                   help="U-Net width of a new network (default 16; not with --init, which keeps its own)")
     p.add_argument("--init", type=Path, default=None,
                    help="start from these place-recognition weights (fine-tuning) instead of random ones")
     p.add_argument("--cache", type=Path, default=None, help="sample cache folder (default: under the temp dir)")
@@ -93,7 +95,7 @@ def _config(args):
                        ("workers", "workers"),
                        ("epochs", "epochs"), ("batch_places", "batch_places"), ("routes_per_batch", "routes_per_batch"),
                        ("lr", "lr"), ("margin", "margin"),
-                       ("hard_negative_fraction", "hard_negative_fraction")):
+                       ("hard_negative_fraction", "hard_negative_fraction"), ("base_channels", "base_channels")):
         v = getattr(args, name)
         if v is not None:
             over[attr] = v
@@ -104,6 +106,9 @@ def _config(args):
         if seed >= 1000 or seed == cfg.val_seed:
             raise BadInputError(f"--extra-worlds seed {seed} of {preset}: training seeds must be < 1000 and "
                                 f"differ from the validation seed {cfg.val_seed}")
+    if args.init is not None and args.base_channels is not None:
+        raise BadInputError("--base-channels sets the width of a new network; --init keeps the width of its "
+                            "weights: pass one of them")
     if cfg.epochs < 1 or cfg.routes_per_world < 1 or cfg.workers < 1 or cfg.routes_per_batch < 1:
         raise BadInputError("--epochs, --routes-per-world, --routes-per-batch and --workers must be >= 1")
     return cfg

@@ -283,6 +283,7 @@ class TrainConfig:
     lr_decay: float = 0.88
     margin: float = 0.5
     hard_negative_fraction: float = 1.0                     # the rest of the negatives: random valid ones
+    base_channels: int = 16                                 # U-Net width of a new network (fine-tuning keeps its own)
     seed: int = 0
     workers: int = 2                                        # sample-rendering processes
     samples: SampleConfig = field(default_factory=SampleConfig)
@@ -292,6 +293,8 @@ class TrainConfig:
             raise BadInputError("training and validation seeds must be < 1000: seeds >= 1000 are evaluation worlds")
         if self.batch_places < 2:
             raise BadInputError("batch_places must be >= 2 (negatives are mined in the batch)")
+        if self.base_channels < 1:
+            raise BadInputError("base_channels must be >= 1")
 
 
 def make_batches(samples: PlaceSamples, cfg: TrainConfig, rng: np.random.Generator) -> list[np.ndarray]:
@@ -372,7 +375,8 @@ def train(cfg: TrainConfig, train_set: PlaceSamples, val_set: PlaceSamples, prog
     rng = np.random.default_rng(cfg.seed)
     if model is None:
         model = PlaceRecognitionNet(PlaceRecognitionNetConfig(rings=sc.rings, sectors=sc.sectors,
-                                                              max_range_m=sc.max_range_m))
+                                                              max_range_m=sc.max_range_m,
+                                                              base_channels=cfg.base_channels))
     mc = model.config
     if (mc.rings, mc.sectors, mc.max_range_m) != (sc.rings, sc.sectors, sc.max_range_m):
         raise BadInputError(f"the network to fine-tune takes {mc.rings} x {mc.sectors} images to {mc.max_range_m} m, "
