@@ -5,6 +5,14 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
+
+@pytest.fixture(scope="module")
+def sample_cache(tmp_path_factory):
+    """One rendering of the tiny training world (campus seed 1, one route) for the training tests."""
+    return tmp_path_factory.mktemp("pr_cache")
+
 
 def _rll(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "radar_lidar_loc.cli", *args], capture_output=True, text=True,
@@ -33,7 +41,7 @@ def test_eval_refuses_missing_inputs(tmp_path):
     assert not (tmp_path / "out.json").exists()
 
 
-def test_fine_tuning_starts_from_init_and_records_the_parent(tmp_path):
+def test_fine_tuning_starts_from_init_and_records_the_parent(tmp_path, sample_cache):
     """`--init`: training starts from the given weights (a tiny learning rate leaves them close to
     the parent, far from a random network) and the record carries the parent's record."""
     import yaml
@@ -44,7 +52,7 @@ def test_fine_tuning_starts_from_init_and_records_the_parent(tmp_path):
     out = tmp_path / "ft.pt"
     r = _rll("train", "place-recognition", "--out", str(out), "--init", str(SHIPPED_WEIGHTS), "--presets", "campus",
              "--seeds", "1", "--routes-per-world", "1", "--epochs", "1", "--lr", "1e-6", "--routes-per-batch", "1",
-             "--cache", str(tmp_path / "cache"), timeout=900)
+             "--cache", str(sample_cache), timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
     record = yaml.safe_load(out.with_suffix(".yaml").read_text())
     parent = yaml.safe_load(SHIPPED_WEIGHTS.with_suffix(".yaml").read_text())
@@ -56,6 +64,28 @@ def test_fine_tuning_starts_from_init_and_records_the_parent(tmp_path):
     rel = max(float((new[k].float() - old[k].float()).norm() / (old[k].float().norm() + 1e-12))
               for k in old if old[k].is_floating_point() and "running" not in k)
     assert 0 < rel < 0.05, rel
+
+
+def test_base_channels_sets_the_new_network_width(tmp_path, sample_cache):
+    """`--base-channels`: a new network of that width, recorded in the weights' meta (which rebuilds it);
+    with `--init` (whose weights fix the width) it is refused."""
+    from radar_lidar_loc.nn import weights as weight_io
+    from radar_lidar_loc.nn.place_recognition_net import PlaceRecognitionNet
+    from radar_lidar_loc.place_recognition.localizer import SHIPPED_WEIGHTS
+
+    out = tmp_path / "w8.pt"
+    r = _rll("train", "place-recognition", "--out", str(out), "--base-channels", "8", "--presets", "campus",
+             "--seeds", "1", "--routes-per-world", "1", "--epochs", "1", "--routes-per-batch", "1",
+             "--cache", str(sample_cache), timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    state, meta = weight_io.load_weights(out)
+    assert meta["config"]["base_channels"] == 8
+    net = PlaceRecognitionNet.from_meta(meta)
+    net.load_state_dict(state)
+    assert net.unet.head.in_channels == 8
+    r = _rll("train", "place-recognition", "--out", str(tmp_path / "x.pt"), "--base-channels", "8",
+             "--init", str(SHIPPED_WEIGHTS))
+    assert r.returncode == 2 and "--base-channels" in r.stderr and not (tmp_path / "x.pt").exists()
 
 
 def test_fine_tuning_refuses_other_weights(tmp_path):

@@ -11,7 +11,10 @@ the JSON of contract 3 and a recall-vs-distance-threshold PNG.
 Sequences (`--sequence N`, default 12, every `--sequence-step` 3rd scan): each radar query is also
 localized from itself and the N - 1 earlier scans, linked by the query drive's wheel odometry
 (`place_recognition.sequence.SequenceLocalizer`); its top-1 counts as for R2L, and the JSON's
-additional `sequence` key holds it with the share of confident answers and their precision.
+additional `sequence` key holds it with the share of confident answers and their precision. With
+`--verify-every N` too, every N-th sequence query is also answered as the global_localizer node
+answers when odometry flows: the sequence's answer checked by the tracking matcher
+(`SequenceLocalizer.localize(scan=...)`), in `sequence.verified` (row `R2L+sv`).
 
 Verification (`--verify-every N`): every N-th radar query is also localized the way the
 global_localizer node does by default: the embedding's top candidates are checked with the tracking
@@ -140,17 +143,20 @@ def _embedding(model, db_desc: np.ndarray, q_imgs: np.ndarray) -> tuple[np.ndarr
     return idx, ms
 
 
-def _verification(store, session, args, db_xy: np.ndarray) -> dict:
-    """R2L with verification on every `args.verify_every`-th radar query (module docstring)."""
+def _verified_summary(hits: int, answered: int, n: int, every: int, ms: list[float]) -> dict:
+    """Recall (refusals count as misses), share answered and precision of verified answers (%)."""
+    return {"R2L": round(100.0 * hits / n, 2), "answered_pct": round(100.0 * answered / n, 2),
+            "precision_pct": round(100.0 * hits / answered, 2) if answered else float("nan"),
+            "queries": n, "every": int(every), "query_ms": round(float(np.median(ms)), 1)}
+
+
+def _verification(gl, session, args, db_xy: np.ndarray) -> dict:
+    """R2L with verification on every `args.verify_every`-th radar query (module docstring);
+    `gl` has the tracking verifier."""
     from scipy.spatial import cKDTree
     from tqdm import tqdm
 
-    from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer
-    from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig
-
     e = session.info.base_to_radar
-    cfg = LocalizerConfig(weights=str(args.tracking_weights or ""))
-    gl = GlobalLocalizer(store, args.weights, verifier=Localizer(store, cfg, base_to_radar=e))
     th = args.threshold
     db_tree = cKDTree(db_xy)
     hits = answered = n = 0
@@ -170,17 +176,16 @@ def _verification(store, session, args, db_xy: np.ndarray) -> dict:
             hits += int(gp.pose.distance(frame.gt) <= th)
     if n == 0:
         raise BadInputError("no radar query for the verification: lower --verify-every")
-    return {"R2L": round(100.0 * hits / n, 2), "answered_pct": round(100.0 * answered / n, 2),
-            "precision_pct": round(100.0 * hits / answered, 2) if answered else float("nan"),
-            "queries": n, "every": int(args.verify_every), "candidates": cfg.verify_candidates,
-            "query_ms": round(float(np.median(ms)), 1)}
+    return {**_verified_summary(hits, answered, n, args.verify_every, ms),
+            "candidates": gl.verifier.cfg.verify_candidates}
 
 
 def _sequence(gl, session, args, stamps: np.ndarray, imgs: np.ndarray, xy: np.ndarray, keep: np.ndarray) -> dict:
     """R2L from sequences of radar scans linked by the query drive's odometry (module docstring).
 
     Every radar scan (in drive order) enters the sequence; the queries are the scans with a
-    keyframe within the threshold once a whole sequence lies behind them.
+    keyframe within the threshold once a whole sequence lies behind them. When `gl` has a verifier,
+    every `args.verify_every`-th query is also answered with the verification (key `verified`).
     """
     from radar_lidar_loc.datasets.session import TOPIC_ODOM
     from radar_lidar_loc.geometry import Pose2, interpolate_poses
@@ -192,28 +197,46 @@ def _sequence(gl, session, args, stamps: np.ndarray, imgs: np.ndarray, xy: np.nd
     odo = interpolate_poses(o_st, o_poses, stamps)
     seq = SequenceLocalizer(gl, SequenceConfig(scans=args.sequence, step=args.sequence_step))
     e = session.info.base_to_radar
+    verify_every = args.verify_every if gl.verifier is not None else 0
+    # The same frames as `imgs`, for the polar scans the verifier matches (only read when verifying).
+    frames = (f for f in session.radar_frames() if f.gt is not None) if verify_every else None
     hits = answered = right = n = 0
-    ms = []
+    v_hits = v_answered = 0
+    ms, v_ms = [], []
     for i in range(len(imgs)):
+        frame = next(frames) if frames is not None else None
         seq.add_image(imgs[i], Pose2.from_array(odo[i]))
         if not keep[i] or not seq.ready:
             continue
         gp = seq.localize(e)
         n += 1
         ms.append(gp.query_ms)
-        radar = gp.pose @ e
-        hit = math.hypot(radar.x - xy[i, 0], radar.y - xy[i, 1]) <= args.threshold
+        hit = _hit(gp.pose @ e, xy[i], args.threshold)
         hits += hit
         if gp.confident:
             answered += 1
             right += hit
+        if verify_every and (n - 1) % verify_every == 0:
+            if frame.stamp_ns != stamps[i]:
+                raise BadInputError(f"query session {args.query}: radar frames changed while being read")
+            vp = seq.localize(e, scan=frame.scan)
+            v_ms.append(vp.query_ms)
+            if vp.confident:
+                v_answered += 1
+                v_hits += _hit(vp.pose @ e, xy[i], args.threshold)
     if n == 0:
         raise BadInputError("no radar query has a whole sequence behind it: lower --sequence or --sequence-step")
     span = (seq.config.span - 1) * float(np.median(np.diff(stamps))) * 1e-9 if len(stamps) > 1 else 0.0
     return {"R2L": round(100.0 * hits / n, 2), "answered_pct": round(100.0 * answered / n, 2),
             "precision_pct": round(100.0 * right / answered, 2) if answered else float("nan"),
             "queries": n, "scans": seq.config.scans, "step": seq.config.step, "span_s": round(span, 2),
-            "query_ms": round(float(np.median(ms)), 2)}
+            "query_ms": round(float(np.median(ms)), 2),
+            **({"verified": _verified_summary(v_hits, v_answered, len(v_ms), verify_every, v_ms)} if v_ms else {})}
+
+
+def _hit(radar_pose, xy: np.ndarray, threshold_m: float) -> bool:
+    """The radar pose (map frame) lies within threshold_m of the true radar position xy."""
+    return math.hypot(radar_pose.x - xy[0], radar_pose.y - xy[1]) <= threshold_m
 
 
 def _recall(err_m: np.ndarray, threshold: float) -> float:
@@ -271,8 +294,16 @@ def run(args: argparse.Namespace) -> int:
     db_xy = kd.poses[:, :2]
     spacing = 2.0
 
-    # The lidar database's descriptors come through the map store's cache (keyed by weights hash).
-    gl = GlobalLocalizer(store, args.weights)
+    session = Session(args.query)
+    # The lidar database's descriptors come through the map store's cache (keyed by weights hash);
+    # the verifier (a tracking Localizer on the map) is used only by the verified rows.
+    verifier = None
+    if args.verify_every:
+        from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig
+
+        verifier = Localizer(store, LocalizerConfig(weights=str(args.tracking_weights or "")),
+                             base_to_radar=session.info.base_to_radar)
+    gl = GlobalLocalizer(store, args.weights, verifier=verifier)
     model: EmbeddingModel = gl.model
     cfg = model.config
     if kd.occupancy.shape[1:] != (cfg.rings, cfg.sectors):
@@ -280,7 +311,6 @@ def run(args: argparse.Namespace) -> int:
                             f"{(cfg.rings, cfg.sectors)}")
     _, radar_db_desc = model.describe(kd.radar)
 
-    session = Session(args.query)
     r_xy, r_img, conv_ms, r_stamps = _radar_queries(session, args.max_queries, cfg.rings, cfg.sectors, cfg.max_range_m)
     l_xy, l_occ, l_mh = _lidar_queries(args.query, spacing)
     if len(r_xy) == 0:
@@ -335,7 +365,7 @@ def run(args: argparse.Namespace) -> int:
     }
     if sequence is not None:
         doc["sequence"] = sequence
-    verification = _verification(store, session, args, db_xy) if args.verify_every else None
+    verification = _verification(gl, session, args, db_xy) if args.verify_every else None
     if verification is not None:
         doc["verification"] = verification
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -357,6 +387,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"{'R2L+s':6}{'':>14}{q['R2L']:>18.2f}   {q['queries']} (+s: sequences of {q['scans']} scans every "
               f"{q['step']}, {q['span_s']:.1f} s, linked by odometry; confident {q['answered_pct']:.1f}%, precision "
               f"{q['precision_pct']:.1f}%, median {q['query_ms']:.1f} ms)")
+        if "verified" in q:
+            v = q["verified"]
+            print(f"{'R2L+sv':6}{'':>14}{v['R2L']:>18.2f}   {v['queries']} (+sv: every {v['every']}th sequence answer "
+                  f"checked by the tracking matcher, as the node does; answered {v['answered_pct']:.1f}%, precision "
+                  f"{v['precision_pct']:.1f}%, median {v['query_ms']:.0f} ms)")
     if verification is not None:
         v = verification
         print(f"{'R2L+v':6}{'':>14}{v['R2L']:>18.2f}   {v['queries']} (+v: top {v['candidates']} verified by the "

@@ -1,0 +1,52 @@
+"""`rll eval place-recognition` end to end on a short simulated drive: contract-3 JSON with the
+sequence and verification additions, Table I, the recall PNG."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def _rll(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "radar_lidar_loc.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, env={"RLL_TORCH_THREADS": "1", "PATH": "/usr/bin:/bin"})
+
+
+@pytest.mark.slow
+def test_eval_place_recognition_on_short_simulated_drive(tmp_path):
+    sim = tmp_path / "sim"
+    p = _rll("simulate", "--world", "campus", "--seed", "1004", "--length-m", "120", "--out", str(sim))
+    assert p.returncode == 0, p.stderr[-2000:]
+    p = _rll("build-map", str(sim / "map_session"), "--out", str(tmp_path / "map"), "--no-progress")
+    assert p.returncode == 0, p.stderr[-2000:]
+    out = tmp_path / "pr.json"
+    p = _rll("eval", "place-recognition", "--map", str(tmp_path / "map"), "--query", str(sim / "query_session"),
+             "--json", str(out), "--sequence", "4", "--sequence-step", "2", "--verify-every", "6")
+    assert p.returncode == 0, p.stderr[-2000:]
+    res = json.loads(out.read_text())
+    assert set(res) == {"threshold_m", "n_database", "n_queries", "methods", "query_ms", "sequence", "verification"}
+    assert res["threshold_m"] == 3.0 and res["n_database"] > 40 and res["n_queries"] > 60
+    for method in ("scan_context", "shared_embedding"):
+        assert set(res["methods"][method]) == {"L2L", "R2R", "R2L"}
+        assert all(0.0 <= v <= 100.0 for v in res["methods"][method].values())
+        assert res["query_ms"][method] > 0
+    se, sc = res["methods"]["shared_embedding"], res["methods"]["scan_context"]
+    # A short campus drive: the shared embedding finds nearly every radar scan on the lidar map,
+    # Scan Context (radar intensity vs lidar height) few.
+    assert se["R2L"] >= 90.0 and se["R2L"] >= sc["R2L"] + 40.0
+    seq = res["sequence"]
+    assert (seq["scans"], seq["step"]) == (4, 2) and 0 < seq["queries"] <= res["n_queries"]
+    assert seq["R2L"] >= 90.0 and 0.0 < seq["answered_pct"] <= 100.0
+    # Every 6th sequence query again, answered as the node answers with odometry (sequence + verifier).
+    sv = seq["verified"]
+    assert sv["every"] == 6 and sv["queries"] == (seq["queries"] + 5) // 6
+    assert sv["precision_pct"] >= 90.0 and sv["R2L"] <= sv["answered_pct"] and sv["query_ms"] > 0
+    v = res["verification"]
+    assert v["every"] == 6 and v["candidates"] == 10 and v["precision_pct"] >= 90.0
+    table = p.stdout
+    for row in ("L2L", "R2R", "R2L", "R2L*", "R2L+s", "R2L+sv", "R2L+v"):
+        assert any(line.startswith(row + " ") for line in table.splitlines()), (row, table)
+    assert (tmp_path / "pr_recall.png").stat().st_size > 1000
