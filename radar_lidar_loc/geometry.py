@@ -118,6 +118,15 @@ def ros6x6_to_cov3(cov36) -> np.ndarray:
     return c[np.ix_(idx, idx)].copy()
 
 
+def body_velocity(earlier: Pose2, later: Pose2, dt_s: float) -> tuple[float, float, float]:
+    """Mean velocity (vx m/s, vy m/s, wz rad/s) of a frame that moved from `earlier` to `later`
+    (poses in one fixed frame) in `dt_s` seconds, expressed in the frame itself (body frame)."""
+    if not dt_s > 0:
+        raise ValueError(f"body_velocity needs a positive time step, got {dt_s}")
+    step = earlier.inverse() @ later
+    return (step.x / dt_s, step.y / dt_s, step.yaw / dt_s)
+
+
 def interpolate_poses(stamps: np.ndarray, poses: np.ndarray, query: np.ndarray) -> np.ndarray:
     """Poses (N, 3) at sorted `stamps` (any time unit) interpolated at `query` -> (M, 3).
 

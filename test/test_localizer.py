@@ -4,6 +4,7 @@ bad initial poses rejected, time jumps reset."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -207,5 +208,15 @@ def test_verification_refuses_look_alike_places_and_accepts_a_distinct_one():
     pose, cov = loc2.verify_hypotheses(scan, gp)
     assert loc2.last_verification.startswith("verified") and pose.distance(truth) < 0.3
     assert np.all(np.linalg.eigvalsh(cov) > 0)
+    # A velocity given with the scan (from odometry) is what the matcher de-skews it with: this scan
+    # was taken standing still, so de-skewing it as if driving at 15 m/s makes the match worse.
+    loc3 = Localizer(WorldMap(w2), LocalizerConfig(method="handcrafted", verify_candidates=3), base_to_radar=E,
+                     embedder=RawEmbedder())
+    loc3.verify_hypotheses(scan, gp)
+    still = loc3.last_verification
+    loc3.verify_hypotheses(scan, gp, velocity=(15.0, 0.0, 0.3))
+    moving = loc3.last_verification
+    conf = [[float(c) for c in re.findall(r"\): confidence ([0-9.]+)", text)] for text in (still, moving)]
+    assert len(conf[0]) == len(conf[1]) >= 2 and max(conf[1]) < max(conf[0]) - 0.05, (still, moving)
     with pytest.raises(BadInputError, match="verify_ambiguity_ratio"):
         LocalizerConfig(verify_ambiguity_ratio=1.5)

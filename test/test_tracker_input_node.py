@@ -82,6 +82,27 @@ def test_global_pose_is_carried_by_odometry_or_refused_when_too_old():
     assert "too old" in carried.localize(None).reason
 
 
+def test_odometry_velocity_is_the_body_frame_velocity_around_a_stamp():
+    """`OdometryHistory.velocity`: base_link's mean velocity in its own frame over a window centred
+    on a scan's stamp (what the global localizer de-skews the scan with); None beyond the odometry."""
+    import math
+
+    from radar_lidar_loc.geometry import Pose2
+    from radar_lidar_loc.ros.common import ODOM_MAX_GAP_NS, OdometryHistory
+
+    v, w, t0 = 8.0, 0.2, 1_700_000_000_000_000_000  # a circle of 40 m radius at 8 m/s
+    hist = OdometryHistory(keep_ns=60 * 10**9)
+    for k in range(1000):
+        t = k * 0.01
+        yaw = 1.0 + w * t
+        hist.add(t0 + k * 10_000_000, Pose2(40.0 * math.sin(yaw), -40.0 * math.cos(yaw), yaw))
+    vx, vy, wz = hist.velocity(t0 + 5_000_000_000, 0.25)
+    # The chord of a 0.25 s arc: forward v * sinc, sideways v * w * dt / 2; the turn rate exactly.
+    assert abs(vx - v) < 0.01 and abs(vy - v * w * 0.125) < 0.01 and abs(wz - w) < 1e-6
+    assert hist.velocity(t0 + 9_990_000_000 + ODOM_MAX_GAP_NS, 0.25) is None
+    assert hist.velocity(t0 - ODOM_MAX_GAP_NS, 0.25) is None
+
+
 def test_odometry_lookup_interpolates_between_the_bracketing_messages():
     """The nodes' odometry lookup (`OdometryHistory`, newest-first bracket search) equals
     interpolation over the whole history, clamps just before it, extrapolates just after it,

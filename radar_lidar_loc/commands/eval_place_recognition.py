@@ -13,8 +13,9 @@ localized from itself and the N - 1 earlier scans, linked by the query drive's w
 (`place_recognition.sequence.SequenceLocalizer`); its top-1 counts as for R2L, and the JSON's
 additional `sequence` key holds it with the share of confident answers and their precision. With
 `--verify-every N` too, every N-th sequence query is also answered as the global_localizer node
-answers when odometry flows: the sequence's answer checked by the tracking matcher
-(`SequenceLocalizer.localize(scan=...)`), in `sequence.verified` (row `R2L+sv`).
+answers when odometry flows: the sequence's answer checked by the tracking matcher, which
+de-skews the scan with the odometry's velocity (`SequenceLocalizer.localize(scan=..., velocity=...)`),
+in `sequence.verified` (row `R2L+sv`).
 
 Verification (`--verify-every N`): every N-th radar query is also localized the way the
 global_localizer node does by default: the embedding's top candidates are checked with the tracking
@@ -188,8 +189,8 @@ def _sequence(gl, session, args, stamps: np.ndarray, imgs: np.ndarray, xy: np.nd
     every `args.verify_every`-th query is also answered with the verification (key `verified`).
     """
     from radar_lidar_loc.datasets.session import TOPIC_ODOM
-    from radar_lidar_loc.geometry import Pose2, interpolate_poses
-    from radar_lidar_loc.place_recognition.sequence import SequenceConfig, SequenceLocalizer
+    from radar_lidar_loc.geometry import Pose2, body_velocity, interpolate_poses
+    from radar_lidar_loc.place_recognition.sequence import VELOCITY_WINDOW_S, SequenceConfig, SequenceLocalizer
 
     if not session.has(TOPIC_ODOM):
         raise BadInputError(f"query session {args.query} has no /odom for the sequence evaluation: pass --sequence 0")
@@ -219,7 +220,10 @@ def _sequence(gl, session, args, stamps: np.ndarray, imgs: np.ndarray, xy: np.nd
         if verify_every and (n - 1) % verify_every == 0:
             if frame.stamp_ns != stamps[i]:
                 raise BadInputError(f"query session {args.query}: radar frames changed while being read")
-            vp = seq.localize(e, scan=frame.scan)
+            half = int(VELOCITY_WINDOW_S * 0.5e9)
+            ends = interpolate_poses(o_st, o_poses, np.array([stamps[i] - half, stamps[i] + half]))
+            velocity = body_velocity(Pose2.from_array(ends[0]), Pose2.from_array(ends[1]), VELOCITY_WINDOW_S)
+            vp = seq.localize(e, scan=frame.scan, velocity=velocity)
             v_ms.append(vp.query_ms)
             if vp.confident:
                 v_answered += 1

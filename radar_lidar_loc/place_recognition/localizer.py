@@ -185,7 +185,7 @@ class GlobalLocalizer:
             poses and lidar ring x sector images).
         weights: a place-recognition weights file; None = the shipped one.
         config: `GlobalLocalizerConfig`.
-        verifier: None, or anything with `verify_hypotheses(scan, GlobalPose) -> (Pose2, cov) | None`,
+        verifier: None, or anything with `verify_hypotheses(scan, GlobalPose, velocity) -> (Pose2, cov) | None`,
             `last_verification` (str) and `base_to_radar` (a `tracking.Localizer` on the same map):
             `localize` then answers with the verified place only.
     """
@@ -234,19 +234,22 @@ class GlobalLocalizer:
         return self.verify(scan, self.localize_image(image, base_to_radar, t0), base_to_radar, t0)
 
     def verify(self, scan: PolarScan, gp: GlobalPose, base_to_radar: Pose2 = Pose2(),
-               t0: float | None = None) -> GlobalPose:
+               t0: float | None = None, velocity: tuple[float, float, float] | None = None) -> GlobalPose:
         """`gp` (an answer for `scan`) checked by the verifier, whose decision replaces gp's; `gp`
-        itself without a verifier. `t0`: `time.perf_counter()` when the query began."""
+        itself without a verifier. `t0`: `time.perf_counter()` when the query began. `velocity`:
+        base_link's (vx m/s, vy m/s, wz rad/s, own frame) during the scan when known (odometry), for
+        the verifier's motion compensation; None = unknown."""
         if self.verifier is None:
             return gp
-        return self._verified(scan, gp, base_to_radar, time.perf_counter() if t0 is None else t0)
+        return self._verified(scan, gp, base_to_radar, time.perf_counter() if t0 is None else t0, velocity)
 
-    def _verified(self, scan: PolarScan, gp: GlobalPose, base_to_radar: Pose2, t0: float) -> GlobalPose:
+    def _verified(self, scan: PolarScan, gp: GlobalPose, base_to_radar: Pose2, t0: float,
+                  velocity: tuple[float, float, float] | None) -> GlobalPose:
         """The descriptor answer `gp` checked by the verifier (module docstring)."""
         v = self.verifier
         if v.base_to_radar != base_to_radar:
             raise BadInputError(f"the verifier's radar mounting {v.base_to_radar} differs from {base_to_radar}")
-        verified = v.verify_hypotheses(scan, gp)
+        verified = v.verify_hypotheses(scan, gp, velocity)
         ms = (time.perf_counter() - t0) * 1e3
         if verified is None:
             cfg = self.config

@@ -30,6 +30,10 @@ from radar_lidar_loc.place_recognition.descriptors import estimate_yaw
 from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer, GlobalPose, confidence_test
 from radar_lidar_loc.radar import PolarScan
 
+# Odometry window (s) centred on a scan's stamp whose mean velocity the verifier de-skews the scan
+# with: one 4 Hz sweep.
+VELOCITY_WINDOW_S = 0.25
+
 
 @dataclass
 class SequenceConfig:
@@ -105,13 +109,17 @@ class SequenceLocalizer:
         """Add a radar scan (radar frame) taken with base_link at `odom_pose` in the odometry frame."""
         self.add_image(self.gl.model.radar_image(scan), odom_pose)
 
-    def localize(self, base_to_radar: Pose2 = Pose2(), scan: PolarScan | None = None) -> GlobalPose:
+    def localize(self, base_to_radar: Pose2 = Pose2(), scan: PolarScan | None = None,
+                 velocity: tuple[float, float, float] | None = None) -> GlobalPose:
         """Pose of base_link in the map frame at the newest scan, from the whole sequence.
 
         With the newest scan as `scan` and a verifier on the `GlobalLocalizer`, the answer is
         checked by it: a confident sequence answer hands over only its place (the candidates within
         `separation_m`: the sequence has already told it from the look-alikes), an unconfident one
         all its candidates, as a single scan does; the verifier's decision is the answer.
+        `velocity`: base_link's (vx m/s, vy m/s, wz rad/s, own frame) during `scan`, from the same
+        odometry, for the verifier's motion compensation (measured: more answers, none more wrong;
+        docs/place_recognition.md).
         """
         t0 = time.perf_counter()
         gp = self._sequence_answer(base_to_radar, t0)
@@ -121,7 +129,7 @@ class SequenceLocalizer:
             best = gp.candidates[0][2]
             gp = replace(gp, candidates=tuple(c for c in gp.candidates
                                               if c[2].distance(best) < self.gl.config.separation_m))
-        result = self.gl.verify(scan, gp, base_to_radar, t0)
+        result = self.gl.verify(scan, gp, base_to_radar, t0, velocity)
         return replace(result, reason=f"from the sequence of {self.config.scans} scans: {result.reason}")
 
     def _sequence_answer(self, base_to_radar: Pose2, t0: float) -> GlobalPose:

@@ -33,6 +33,7 @@ from radar_lidar_loc.config import load_config
 from radar_lidar_loc.errors import BadInputError, RllError
 from radar_lidar_loc.geometry import (
     Pose2,
+    body_velocity,
     cov3_to_ros6x6,
     interpolate_poses,
     quaternion_to_yaw,
@@ -344,6 +345,13 @@ class OdometryHistory:
         """True when odometry is flowing but has not reached `stamp_ns` yet (it will shortly)."""
         last = self.last_stamp
         return last is not None and last < stamp_ns <= last + ODOM_MAX_GAP_NS
+
+    def velocity(self, stamp_ns: int, window_s: float) -> tuple[float, float, float] | None:
+        """base_link's mean velocity (vx m/s, vy m/s, wz rad/s; own frame) over `window_s` centred
+        on `stamp_ns`; None when the odometry does not reach both ends."""
+        half = int(window_s * 0.5e9)
+        a, b = self.at(stamp_ns - half), self.at(stamp_ns + half)
+        return None if a is None or b is None else body_velocity(a, b, window_s)
 
     def at(self, stamp_ns: int) -> Pose2 | None:
         """Odometry pose at `stamp_ns` (class docstring); None when missing or too far away."""

@@ -34,7 +34,7 @@ from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.nn.weights import load_weights
 from radar_lidar_loc.place_recognition.localizer import SHIPPED_WEIGHTS, GlobalLocalizerConfig
-from radar_lidar_loc.place_recognition.sequence import SequenceConfig, SequenceLocalizer
+from radar_lidar_loc.place_recognition.sequence import VELOCITY_WINDOW_S, SequenceConfig, SequenceLocalizer
 from radar_lidar_loc.radar import PolarScan, RadarInputConfig
 from radar_lidar_loc.ros.common import (
     ODOM_MAX_GAP_NS,
@@ -214,7 +214,8 @@ class GlobalLocalizerNode:
         try:
             if self._sequence_ready(stamp_ns):
                 stamp_ns, scan = self._seq_newest
-                result = self.sequence.localize(self.base_to_radar, scan)
+                velocity = self._odom.velocity(stamp_ns, VELOCITY_WINDOW_S)
+                result = self.sequence.localize(self.base_to_radar, scan, velocity)
             else:
                 result = self.localizer.localize(scan, self.base_to_radar)
         except BadInputError as exc:

@@ -485,10 +485,15 @@ class Localizer:
                 break
         return out
 
-    def verify_hypotheses(self, scan: PolarScan, gp) -> tuple[Pose2, np.ndarray] | None:
+    def verify_hypotheses(self, scan: PolarScan, gp, velocity: tuple[float, float, float] | None = None
+                          ) -> tuple[Pose2, np.ndarray] | None:
         """Check a global answer's hypotheses (`gp.pose`, then `gp.candidates`) with the tracking
         matcher: (verified base_link pose in map, its 3x3 covariance) or None, with the account in
-        `last_verification`. Needs a matcher (any method but odometry_only) and a map source."""
+        `last_verification`. Needs a matcher (any method but odometry_only) and a map source.
+
+        velocity: base_link's (vx m/s, vy m/s, wz rad/s) in its own frame while the scan was taken
+        (from wheel odometry), for the de-skew and Doppler correction; None = this localizer's own
+        track velocity (zero before it tracks)."""
         if self.matcher is None or self.map_store is None:
             raise BadInputError("hypothesis verification needs the tracking matcher and a map")
         base = self.confidence_baseline
@@ -496,7 +501,7 @@ class Localizer:
         matched = []  # (confidence, base pose, covariance, hypothesis) of every match off the edge
         notes = []
         for hyp in self._hypotheses(gp):
-            match, pose, cov = self._match_at(scan, hyp, refine=True)
+            match, pose, cov = self._match_at(scan, hyp, refine=True, velocity=velocity)
             notes.append(f"({hyp.x:.1f}, {hyp.y:.1f}): confidence {match.confidence:.2f}"
                          + (" at edge" if match.at_edge else ""))
             if not match.at_edge:
@@ -520,14 +525,16 @@ class Localizer:
         cov = best[2] + np.diag([0.25, 0.25, math.radians(1.0) ** 2])
         return best[1], cov
 
-    def _match_at(self, scan: PolarScan, base: Pose2, refine: bool) -> tuple[MatchResult, Pose2, np.ndarray]:
+    def _match_at(self, scan: PolarScan, base: Pose2, refine: bool,
+                  velocity: tuple[float, float, float] | None = None) -> tuple[MatchResult, Pose2, np.ndarray]:
         """Match `scan` around base pose `base` (map window fetched there); (match, matched base pose,
-        its covariance). `refine`: match once more from the result when it lands at the search edge."""
+        its covariance). `refine`: match once more from the result when it lands at the search edge.
+        `velocity`: base_link's, as in `verify_hypotheses` (None = the track's)."""
         cfg = self.cfg.matcher
         predicted_radar = base @ self.base_to_radar
         if self.matcher.needs_map(predicted_radar):
             self.matcher.set_map(self._fetch_window(predicted_radar), predicted_radar)
-        velocity = self._radar_velocity() if self.cfg.motion_compensation else None
+        velocity = self._radar_velocity(velocity) if self.cfg.motion_compensation else None
         bev = radar_bev(scan, cfg.resolution_m, cfg.radar_px, velocity, self._doppler_beta())
         match = self.matcher.match(bev, predicted_radar)
         if refine and match.at_edge:
@@ -559,9 +566,9 @@ class Localizer:
             return 0.0
         return self.cfg.doppler_beta_s
 
-    def _radar_velocity(self) -> tuple[float, float, float]:
-        """base_link velocity (body frame) carried to the radar, in the radar frame."""
-        vx, vy, wz = self._velocity
+    def _radar_velocity(self, base_velocity: tuple[float, float, float] | None = None) -> tuple[float, float, float]:
+        """base_link velocity (body frame; None = the track's) carried to the radar, in the radar frame."""
+        vx, vy, wz = self._velocity if base_velocity is None else base_velocity
         e = self.base_to_radar
         vrx, vry = vx - wz * e.y, vy + wz * e.x
         c, s = math.cos(e.yaw), math.sin(e.yaw)
