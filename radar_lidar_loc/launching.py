@@ -82,6 +82,12 @@ def ros_variables(env: dict[str, str]):
                 os.environ[k] = v
 
 
+def _take_sigint() -> None:
+    """Child `preexec_fn`: SIGINT (how a ProcessGroup stops its processes cleanly) acts even when this
+    process was started as a background job without job control, which ignores SIGINT (inherited)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class ProcessGroup:
     """Named child processes with log files; a context manager that always stops them."""
 
@@ -95,7 +101,8 @@ class ProcessGroup:
     def start(self, name: str, args: list[str]) -> subprocess.Popen:
         log = open(self.log_dir / f"{name}.log", "w")
         self._logs[name] = log
-        proc = subprocess.Popen(args, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(args, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                                preexec_fn=_take_sigint)
         self.procs[name] = proc
         return proc
 

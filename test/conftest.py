@@ -31,6 +31,13 @@ def ros_env() -> dict[str, str]:
     return ros_environment(random.randint(1, 100))
 
 
+def default_sigint() -> None:
+    """`preexec_fn` for test processes: SIGINT means Ctrl-C in them however the test run was started
+    (a shell's background job, e.g. `cmd &` without job control, ignores SIGINT, and children
+    inherit that; Python then installs no KeyboardInterrupt handler)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class Processes:
     """Starts processes for one test and always stops them (terminate, then kill)."""
 
@@ -38,7 +45,8 @@ class Processes:
         self.procs: list[subprocess.Popen] = []
 
     def start(self, args: list[str], env: dict[str, str], **kw) -> subprocess.Popen:
-        p = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+        p = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                             preexec_fn=default_sigint, **kw)
         self.procs.append(p)
         return p
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import default_sigint
 
 from radar_lidar_loc.evaluation.tum import read_tum
 
@@ -55,7 +56,8 @@ def test_demo_path_on_a_short_drive(tmp_path, ros_env):
     # Ctrl-C in the middle of a second run (cached data): the demo stops every node it started.
     demo = subprocess.Popen([sys.executable, "-m", "radar_lidar_loc.cli", "demo", "--out", str(out), "--cache-dir",
                              str(cache), "--length-m", "250", "--seed", "1002", "--no-offline-eval"],
-                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=default_sigint)
     seen = ""
     deadline = time.monotonic() + 300
     while "replaying" not in seen and time.monotonic() < deadline and demo.poll() is None:
