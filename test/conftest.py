@@ -31,6 +31,12 @@ def ros_env() -> dict[str, str]:
     return ros_environment(random.randint(1, 100))
 
 
+def run_rll(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    """`rll ARGS` in a child process with a minimal environment (one torch thread, no ROS variables)."""
+    return subprocess.run([sys.executable, "-m", "radar_lidar_loc.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, env={"RLL_TORCH_THREADS": "1", "PATH": "/usr/bin:/bin"})
+
+
 def default_sigint() -> None:
     """`preexec_fn` for test processes: SIGINT means Ctrl-C in them however the test run was started
     (a shell's background job, e.g. `cmd &` without job control, ignores SIGINT, and children

@@ -4,26 +4,20 @@ sequence and verification additions, Table I, the recall PNG."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
-
-
-def _rll(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "radar_lidar_loc.cli", *args], capture_output=True, text=True,
-                          timeout=timeout, env={"RLL_TORCH_THREADS": "1", "PATH": "/usr/bin:/bin"})
+from conftest import run_rll
 
 
 @pytest.mark.slow
 def test_eval_place_recognition_on_short_simulated_drive(tmp_path):
     sim = tmp_path / "sim"
-    p = _rll("simulate", "--world", "campus", "--seed", "1004", "--length-m", "120", "--out", str(sim))
+    p = run_rll("simulate", "--world", "campus", "--seed", "1004", "--length-m", "120", "--out", str(sim))
     assert p.returncode == 0, p.stderr[-2000:]
-    p = _rll("build-map", str(sim / "map_session"), "--out", str(tmp_path / "map"), "--no-progress")
+    p = run_rll("build-map", str(sim / "map_session"), "--out", str(tmp_path / "map"), "--no-progress")
     assert p.returncode == 0, p.stderr[-2000:]
     out = tmp_path / "pr.json"
-    p = _rll("eval", "place-recognition", "--map", str(tmp_path / "map"), "--query", str(sim / "query_session"),
+    p = run_rll("eval", "place-recognition", "--map", str(tmp_path / "map"), "--query", str(sim / "query_session"),
              "--json", str(out), "--sequence", "4", "--sequence-step", "2", "--verify-every", "6")
     assert p.returncode == 0, p.stderr[-2000:]
     res = json.loads(out.read_text())

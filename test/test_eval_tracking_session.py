@@ -3,26 +3,20 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
-
-
-def _rll(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "radar_lidar_loc.cli", *args], capture_output=True, text=True,
-                          timeout=timeout, env={"RLL_TORCH_THREADS": "1", "PATH": "/usr/bin:/bin"})
+from conftest import run_rll
 
 
 @pytest.mark.slow
 def test_eval_tracking_on_short_simulated_drive(tmp_path):
     sim = tmp_path / "sim"
-    p = _rll("simulate", "--world", "campus", "--seed", "1003", "--length-m", "80", "--out", str(sim))
+    p = run_rll("simulate", "--world", "campus", "--seed", "1003", "--length-m", "80", "--out", str(sim))
     assert p.returncode == 0, p.stderr[-2000:]
-    p = _rll("build-map", str(sim / "map_session"), "--out", str(tmp_path / "map"))
+    p = run_rll("build-map", str(sim / "map_session"), "--out", str(tmp_path / "map"))
     assert p.returncode == 0, p.stderr[-2000:]
     out, tum = tmp_path / "res.json", tmp_path / "est.tum"
-    p = _rll("eval", "tracking", "--map", str(tmp_path / "map"), "--query", str(sim / "query_session"),
+    p = run_rll("eval", "tracking", "--map", str(tmp_path / "map"), "--query", str(sim / "query_session"),
              "--json", str(out), "--tum", str(tum), "--initial", "ground_truth")
     assert p.returncode == 0, p.stderr[-2000:]
     res = json.loads(out.read_text())

@@ -4,27 +4,20 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
-from conftest import OXFORD_DIR
+from conftest import OXFORD_DIR, run_rll
 
 from radar_lidar_loc.evaluation.metrics import path_length, pose_errors, relative_motion, rmse
 from radar_lidar_loc.evaluation.tum import read_tum, write_tum
 
 
-def _rll(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "radar_lidar_loc.cli", *args], capture_output=True, text=True,
-                          timeout=300, env={"RLL_TORCH_THREADS": "1", "PATH": "/usr/bin:/bin"})
-
-
 @pytest.mark.slow
 def test_radar_odometry_on_real_oxford_scans(tmp_path):
     out = tmp_path / "ro.json"
-    p = _rll("eval", "radar-odometry", str(OXFORD_DIR), "--gt", str(OXFORD_DIR / "gt" / "radar_odometry.csv"),
-             "--json", str(out))
+    p = run_rll("eval", "radar-odometry", str(OXFORD_DIR), "--gt", str(OXFORD_DIR / "gt" / "radar_odometry.csv"),
+             "--json", str(out), timeout=300)
     assert p.returncode == 0, p.stderr
     res = json.loads(out.read_text())
     assert len(res["pairs"]) == 10
@@ -34,17 +27,17 @@ def test_radar_odometry_on_real_oxford_scans(tmp_path):
         assert 1.3 < pair["estimate"][0] < 2.8  # the vehicle drives forward ~1.6-2.5 m per scan
     assert res["median_translation_error_m"] <= 0.2
     assert res["median_rotation_error_deg"] <= 0.5
-    again = _rll("eval", "radar-odometry", str(OXFORD_DIR), "--gt", str(OXFORD_DIR / "gt" / "radar_odometry.csv"),
-                 "--json", str(out))
+    again = run_rll("eval", "radar-odometry", str(OXFORD_DIR), "--gt", str(OXFORD_DIR / "gt" / "radar_odometry.csv"),
+                 "--json", str(out), timeout=300)
     assert again.returncode == 2 and "--force" in again.stderr
 
 
 def test_eval_commands_reject_bad_input(tmp_path):
-    p = _rll("eval", "radar-odometry", str(tmp_path / "nope"), "--gt", str(tmp_path / "gt.csv"),
-             "--json", str(tmp_path / "o.json"))
+    p = run_rll("eval", "radar-odometry", str(tmp_path / "nope"), "--gt", str(tmp_path / "gt.csv"),
+             "--json", str(tmp_path / "o.json"), timeout=300)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "not a directory" in p.stderr
-    p = _rll("eval", "tracking", "--map", str(tmp_path / "nomap"), "--query", str(tmp_path / "noq"),
-             "--json", str(tmp_path / "o.json"), "--tum", str(tmp_path / "o.tum"))
+    p = run_rll("eval", "tracking", "--map", str(tmp_path / "nomap"), "--query", str(tmp_path / "noq"),
+             "--json", str(tmp_path / "o.json"), "--tum", str(tmp_path / "o.tum"), timeout=300)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "o.json").exists() and not (tmp_path / "o.tum").exists()
 
