@@ -127,6 +127,17 @@ def body_velocity(earlier: Pose2, later: Pose2, dt_s: float) -> tuple[float, flo
     return (step.x / dt_s, step.y / dt_s, step.yaw / dt_s)
 
 
+def velocity_around(pose_at, stamp_ns: int, window_s: float) -> tuple[float, float, float] | None:
+    """Mean body-frame velocity (vx m/s, vy m/s, wz rad/s) over `window_s` centred on `stamp_ns`.
+
+    pose_at: stamp (ns) -> Pose2 (one fixed frame, e.g. odometry) or None where unknown; returns
+    None when either end is unknown.
+    """
+    half = int(window_s * 0.5e9)
+    a, b = pose_at(stamp_ns - half), pose_at(stamp_ns + half)
+    return None if a is None or b is None else body_velocity(a, b, window_s)
+
+
 def interpolate_poses(stamps: np.ndarray, poses: np.ndarray, query: np.ndarray) -> np.ndarray:
     """Poses (N, 3) at sorted `stamps` (any time unit) interpolated at `query` -> (M, 3).
 

@@ -189,13 +189,17 @@ def _sequence(gl, session, args, stamps: np.ndarray, imgs: np.ndarray, xy: np.nd
     every `args.verify_every`-th query is also answered with the verification (key `verified`).
     """
     from radar_lidar_loc.datasets.session import TOPIC_ODOM
-    from radar_lidar_loc.geometry import Pose2, body_velocity, interpolate_poses
+    from radar_lidar_loc.geometry import Pose2, interpolate_poses, velocity_around
     from radar_lidar_loc.place_recognition.sequence import VELOCITY_WINDOW_S, SequenceConfig, SequenceLocalizer
 
     if not session.has(TOPIC_ODOM):
         raise BadInputError(f"query session {args.query} has no /odom for the sequence evaluation: pass --sequence 0")
     o_st, o_poses, _ = session.odometry()
     odo = interpolate_poses(o_st, o_poses, stamps)
+
+    def odom_at(stamp_ns: int) -> Pose2:
+        return Pose2.from_array(interpolate_poses(o_st, o_poses, np.array([stamp_ns]))[0])
+
     seq = SequenceLocalizer(gl, SequenceConfig(scans=args.sequence, step=args.sequence_step))
     e = session.info.base_to_radar
     verify_every = args.verify_every if gl.verifier is not None else 0
@@ -220,9 +224,7 @@ def _sequence(gl, session, args, stamps: np.ndarray, imgs: np.ndarray, xy: np.nd
         if verify_every and (n - 1) % verify_every == 0:
             if frame.stamp_ns != stamps[i]:
                 raise BadInputError(f"query session {args.query}: radar frames changed while being read")
-            half = int(VELOCITY_WINDOW_S * 0.5e9)
-            ends = interpolate_poses(o_st, o_poses, np.array([stamps[i] - half, stamps[i] + half]))
-            velocity = body_velocity(Pose2.from_array(ends[0]), Pose2.from_array(ends[1]), VELOCITY_WINDOW_S)
+            velocity = velocity_around(odom_at, int(stamps[i]), VELOCITY_WINDOW_S)
             vp = seq.localize(e, scan=frame.scan, velocity=velocity)
             v_ms.append(vp.query_ms)
             if vp.confident:

@@ -238,7 +238,7 @@ class GlobalLocalizer:
         """`gp` (an answer for `scan`) checked by the verifier, whose decision replaces gp's; `gp`
         itself without a verifier. `t0`: `time.perf_counter()` when the query began. `velocity`:
         base_link's (vx m/s, vy m/s, wz rad/s, own frame) during the scan when known (odometry), for
-        the verifier's motion compensation; None = unknown."""
+        the verifier's motion compensation; None = the verifier's own (zero unless it tracks)."""
         if self.verifier is None:
             return gp
         return self._verified(scan, gp, base_to_radar, time.perf_counter() if t0 is None else t0, velocity)

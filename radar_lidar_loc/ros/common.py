@@ -33,11 +33,11 @@ from radar_lidar_loc.config import load_config
 from radar_lidar_loc.errors import BadInputError, RllError
 from radar_lidar_loc.geometry import (
     Pose2,
-    body_velocity,
     cov3_to_ros6x6,
     interpolate_poses,
     quaternion_to_yaw,
     ros6x6_to_cov3,
+    velocity_around,
     yaw_to_quaternion,
 )
 from radar_lidar_loc.radar import PolarScan, RadarParams, decode_image, decode_png
@@ -349,9 +349,7 @@ class OdometryHistory:
     def velocity(self, stamp_ns: int, window_s: float) -> tuple[float, float, float] | None:
         """base_link's mean velocity (vx m/s, vy m/s, wz rad/s; own frame) over `window_s` centred
         on `stamp_ns`; None when the odometry does not reach both ends."""
-        half = int(window_s * 0.5e9)
-        a, b = self.at(stamp_ns - half), self.at(stamp_ns + half)
-        return None if a is None or b is None else body_velocity(a, b, window_s)
+        return velocity_around(self.at, stamp_ns, window_s)
 
     def at(self, stamp_ns: int) -> Pose2 | None:
         """Odometry pose at `stamp_ns` (class docstring); None when missing or too far away."""
