@@ -193,12 +193,16 @@ def test_verification_refuses_look_alike_places_and_accepts_a_distinct_one():
     gp = GlobalPose(twin, np.eye(3), 0.1, True, "", cands)
     assert loc.verify_hypotheses(scan, gp) is None
     assert loc.last_verification.startswith("ambiguous: 2 places match")
-    # A bar between the two copies' confidences lets only one pass: still ambiguous (the other fits
-    # nearly as well), not an answer that is wrong half the time.
+    # A bar between the two copies' confidences lets only one pass: still no answer, not one that is
+    # wrong half the time. The other fits nearly as well; without the wide map agreement that is
+    # ambiguous; with it, the place that agrees with the map best is the one below the bar.
     conf = sorted(loc._match_at(scan, h, refine=True)[0].confidence for h in (twin, truth))
     assert conf[1] - conf[0] < 0.1 * conf[1]
     assert conf[0] < conf[1]
     loc.cfg.verify_min_confidence = 0.5 * (conf[0] + conf[1])
+    assert loc.verify_hypotheses(scan, gp) is None
+    assert loc.last_verification.startswith("no hypothesis verified: the place that agrees best with the map")
+    loc.cfg.verify_agreement_ratio = 0.0
     assert loc.verify_hypotheses(scan, gp) is None
     assert loc.last_verification.startswith("ambiguous: 2 places match")
     # Without the twin's copy only the true place matches: its matched pose is the answer.
@@ -220,3 +224,34 @@ def test_verification_refuses_look_alike_places_and_accepts_a_distinct_one():
     assert len(conf[0]) == len(conf[1]) >= 2 and max(conf[1]) < max(conf[0]) - 0.05, (still, moving)
     with pytest.raises(BadInputError, match="verify_ambiguity_ratio"):
         LocalizerConfig(verify_ambiguity_ratio=1.5)
+
+
+def test_verification_tells_look_alikes_apart_by_the_map_beyond_the_matcher_disc():
+    """Two places identical within the matcher's 56 m disc but not beyond: both match about equally
+    peaked, so confidence alone is ambiguous; the scan's returns from 56-100 m lie on the map only at
+    the true place, and that place is the answer. A scan from the copy, which sees nothing beyond
+    the copied disc, agrees with both maps alike and stays ambiguous."""
+    from radar_lidar_loc.place_recognition.localizer import GlobalPose
+
+    w = make_world(7)
+    w[600:] = 0.0  # rows are x / 0.5 m
+    w[730:970] = w[330:570]  # x 165-285 m (the disc around x 225) repeats at x 365-485 m, with nothing around it
+    truth = Pose2(225.0, 300.0, 0.3)
+    twin = Pose2(truth.x + 200.0, truth.y, truth.yaw)
+    gp = GlobalPose(twin, np.eye(3), 0.1, True, "",
+                    ((0, 0.1, twin), (1, 0.2, Pose2(truth.x + 0.8, truth.y - 0.6, truth.yaw + 0.02))))
+    scan = radar_scan(w, truth @ E, 1_000_000, np.random.default_rng(0))
+    loc = make_localizer(w, verify_candidates=3)
+    verified = loc.verify_hypotheses(scan, gp)
+    assert verified is not None, loc.last_verification
+    assert verified[0].distance(truth) < 0.3 and "map agreement" in loc.last_verification
+    agreement = [float(a) for a in re.findall(r"\) ([0-9.]+)", loc.last_verification.split("map agreement")[1])]
+    assert len(agreement) == 2 and min(agreement) < 0.85 * max(agreement)
+    assert make_localizer(w, verify_candidates=3, verify_agreement_ratio=0.0).verify_hypotheses(scan, gp) is None
+    twin_scan = radar_scan(w, twin @ E, 1_000_000, np.random.default_rng(0))
+    assert loc.verify_hypotheses(twin_scan, gp) is None
+    assert loc.last_verification.startswith("ambiguous: 2 places match")
+    with pytest.raises(BadInputError, match="verify_agreement_ratio"):
+        LocalizerConfig(verify_agreement_ratio=1.5)
+    with pytest.raises(BadInputError, match="agreement_quantile"):
+        LocalizerConfig(agreement_quantile=1.0)

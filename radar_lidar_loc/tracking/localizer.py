@@ -29,9 +29,12 @@ Per scan (`process`):
    the edge, confidence >= `verify_ratio` x baseline (or `verify_min_confidence` before there is
    a baseline). The best passing candidate re-initialises the filter at the *matched* pose with
    the match covariance, unless another candidate more than `verify_separation_m` away (passing or
-   not) comes within `verify_ambiguity_ratio` of its confidence (the answer is ambiguous); a confident
-   but wrong global pose is thus refused. The initial pose from global localization goes through
-   the same verification (`verify_hypotheses`, which the global_localizer node and
+   not) comes within `verify_ambiguity_ratio` of its confidence (the answer is ambiguous). Among
+   such equally confident places, the one whose strongest radar returns lie on the map best out to
+   `agreement_radius_m` (`tracking.map_agreement`, beyond the matcher's disc) is the answer when
+   every other one reaches less than `verify_agreement_ratio` of its agreement and it clears the
+   confidence bar itself; a confident but wrong global pose is thus refused. The initial pose from
+   global localization goes through the same verification (`verify_hypotheses`, which the global_localizer node and
    `rll eval place-recognition` also use). While lost the filter still holds the dead-reckoned
    pose: a verified place inside its uncertainty (chi-square gate at `reloc_gate_probability` on
    x, y) is taken at once; one outside it (a kidnap, or a look-alike place while the vehicle drives
@@ -61,6 +64,7 @@ from radar_lidar_loc.geometry import Pose2, wrap_angle
 from radar_lidar_loc.radar import PolarScan
 from radar_lidar_loc.tracking.bev import radar_bev
 from radar_lidar_loc.tracking.filter import FilterConfig, PoseEKF, UpdateOutcome
+from radar_lidar_loc.tracking.map_agreement import map_agreement, strong_returns
 from radar_lidar_loc.tracking.matcher import LearnedEmbedder, Matcher, MatcherConfig, MatchResult, RawEmbedder
 
 METHODS = ("shared_embedding", "handcrafted", "odometry_only")
@@ -92,8 +96,12 @@ class LocalizerConfig:
     recover_after: good matches in a row that end a loss without a global fix.
     relocalize_every: while lost, scans between global-localization attempts.
     verify_candidates, verify_ratio, verify_min_confidence, verify_separation_m,
-      verify_ambiguity_ratio: verification of global-localization hypotheses with the tracking
-      matcher (see module docstring).
+      verify_ambiguity_ratio, verify_agreement_ratio: verification of global-localization
+      hypotheses with the tracking matcher (see module docstring).
+    agreement_radius_m, agreement_quantile, agreement_tolerance_px: the wide map agreement a rival
+      is judged by (`tracking.map_agreement`): a window of this radius (m) at the matcher's
+      resolution, the BEV's strongest returns (pixels at or above this quantile of the positive
+      ones), within this many pixels of an occupied map cell.
     reloc_gate_probability, reloc_confirmations, reloc_spacing_m, reloc_agree_m, reloc_agree_deg,
       probation_scans: while lost, a verified place outside the chi-square gate of the
       dead-reckoned pose needs this many agreeing verified answers in a row; a relocalization is
@@ -131,8 +139,17 @@ class LocalizerConfig:
     # for 5-10 points less recall.
     verify_min_confidence: float = 0.5
     verify_separation_m: float = 10.0
-    # A rival place as confident as the best within this ratio makes the answer ambiguous.
+    # A rival place as confident as the best within this ratio makes the answer ambiguous, unless
+    # one of them agrees with the map out to agreement_radius_m (tracking/map_agreement.py) by
+    # more than 1 / verify_agreement_ratio over every other (0 = confidence alone decides).
+    # Validation-seed drives (950, every 4th scan): 0.85 took single-scan verified R2L from
+    # 88.1 / 84.3 / 98.3 % to 90.3 / 87.3 / 98.3 % (urban / riverside / campus) at precision
+    # 98.2 / 97.3 / 100 % (99.4 / 97.9 / 100 % before).
     verify_ambiguity_ratio: float = 0.8
+    verify_agreement_ratio: float = 0.85
+    agreement_radius_m: float = 100.0
+    agreement_quantile: float = 0.97
+    agreement_tolerance_px: int = 1
     reloc_gate_probability: float = 0.999
     reloc_confirmations: int = 2
     reloc_spacing_m: float = 4.0
@@ -161,6 +178,12 @@ class LocalizerConfig:
             raise BadInputError("parameters 'lost_position_std_m', 'initial_std_m', 'initial_std_deg' must be > 0")
         if not 0.0 < self.verify_ambiguity_ratio <= 1.0:
             raise BadInputError(f"parameter 'verify_ambiguity_ratio' must be in (0, 1], got {self.verify_ambiguity_ratio}")
+        if not 0.0 <= self.verify_agreement_ratio <= 1.0:
+            raise BadInputError(f"parameter 'verify_agreement_ratio' must be in [0, 1], got {self.verify_agreement_ratio}")
+        if (self.agreement_radius_m <= 0 or not 0.0 < self.agreement_quantile < 1.0
+                or self.agreement_tolerance_px < 0):
+            raise BadInputError("parameters 'agreement_radius_m' > 0, 'agreement_quantile' in (0, 1) and "
+                                "'agreement_tolerance_px' >= 0 are needed")
         for name in ("weak_ratio", "verify_ratio", "verify_min_confidence"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise BadInputError(f"parameter '{name}' must be in [0, 1), got {getattr(self, name)}")
@@ -498,14 +521,14 @@ class Localizer:
             raise BadInputError("hypothesis verification needs the tracking matcher and a map")
         base = self.confidence_baseline
         need = self.cfg.verify_min_confidence if math.isnan(base) else self.cfg.verify_ratio * base
-        matched = []  # (confidence, base pose, covariance, hypothesis) of every match off the edge
+        matched = []  # (confidence, base pose, covariance, matched radar pose) of every match off the edge
         notes = []
         for hyp in self._hypotheses(gp):
             match, pose, cov = self._match_at(scan, hyp, refine=True, velocity=velocity)
             notes.append(f"({hyp.x:.1f}, {hyp.y:.1f}): confidence {match.confidence:.2f}"
                          + (" at edge" if match.at_edge else ""))
             if not match.at_edge:
-                matched.append((match.confidence, pose, cov, hyp))
+                matched.append((match.confidence, pose, cov, match.pose))
         self.matcher.clear_map()  # the anchor is at the last hypothesis: refetch at the track
         matched.sort(key=lambda t: -t[0])
         if not matched or matched[0][0] < need:
@@ -516,6 +539,23 @@ class Localizer:
         # the answer ambiguous either way (else raising the bar turns refusals into wrong answers).
         rivals = [t for t in matched[1:] if t[1].distance(best[1]) > self.cfg.verify_separation_m
                   and t[0] >= self.cfg.verify_ambiguity_ratio * best[0]]
+        if rivals and self.cfg.verify_agreement_ratio > 0:
+            # Places that match the matcher's disc about equally: the one whose strong returns lie on
+            # the map clearly best out to agreement_radius_m is the answer (if it clears the bar).
+            group = [best, *rivals]
+            strong = strong_returns(self._bev(scan, 2 * self._agreement_px(), velocity), self.cfg.agreement_quantile)
+            agreement = [self._agreement(strong, t[3]) for t in group]
+            notes.append("map agreement " + ", ".join(f"({t[1].x:.1f}, {t[1].y:.1f}) {a:.2f}"
+                                                      for t, a in zip(group, agreement, strict=True)))
+            k = int(np.argmax(agreement))
+            best = group[k]
+            rivals = [t for t, a in zip(group, agreement, strict=True)
+                      if t is not best and t[1].distance(best[1]) > self.cfg.verify_separation_m
+                      and a >= self.cfg.verify_agreement_ratio * agreement[k]]
+            if best[0] < need:
+                self.last_verification = (f"no hypothesis verified: the place that agrees best with the map has "
+                                          f"confidence {best[0]:.2f} < {need:.2f}: " + "; ".join(notes))
+                return None
         if rivals:
             self.last_verification = (f"ambiguous: {len(rivals) + 1} places match "
                                       f"(need confidence >= {need:.2f}): " + "; ".join(notes))
@@ -524,6 +564,22 @@ class Localizer:
         # A little extra uncertainty on top of one scan's match: the filter settles over the next scans.
         cov = best[2] + np.diag([0.25, 0.25, math.radians(1.0) ** 2])
         return best[1], cov
+
+    def _agreement_px(self) -> int:
+        """Half-width (pixels) of the wide map-agreement window."""
+        return int(math.ceil(self.cfg.agreement_radius_m / self.cfg.matcher.resolution_m))
+
+    def _agreement(self, strong: np.ndarray, radar_pose: Pose2) -> float:
+        """Wide map agreement of a scan's strong returns at a matched radar pose (map frame)."""
+        window = binary_window(self.map_store, radar_pose, strong.shape[0], self.cfg.matcher.resolution_m,
+                               self.cfg.map_supersample, self.cfg.map_threshold)
+        return map_agreement(strong, window, self.cfg.agreement_tolerance_px)
+
+    def _bev(self, scan: PolarScan, width_px: int, velocity: tuple[float, float, float] | None) -> np.ndarray:
+        """The scan's BEV (radar frame) as the matcher sees it: de-skewed with base_link's `velocity`
+        (None = the track's) when motion compensation is on, Doppler undone as the weights expect."""
+        v = self._radar_velocity(velocity) if self.cfg.motion_compensation else None
+        return radar_bev(scan, self.cfg.matcher.resolution_m, width_px, v, self._doppler_beta())
 
     def _match_at(self, scan: PolarScan, base: Pose2, refine: bool,
                   velocity: tuple[float, float, float] | None = None) -> tuple[MatchResult, Pose2, np.ndarray]:
@@ -534,8 +590,7 @@ class Localizer:
         predicted_radar = base @ self.base_to_radar
         if self.matcher.needs_map(predicted_radar):
             self.matcher.set_map(self._fetch_window(predicted_radar), predicted_radar)
-        velocity = self._radar_velocity(velocity) if self.cfg.motion_compensation else None
-        bev = radar_bev(scan, cfg.resolution_m, cfg.radar_px, velocity, self._doppler_beta())
+        bev = self._bev(scan, cfg.radar_px, velocity)
         match = self.matcher.match(bev, predicted_radar)
         if refine and match.at_edge:
             if self.matcher.needs_map(match.pose):
