@@ -34,10 +34,10 @@ Per scan (`process`):
    `agreement_radius_m` (`tracking.map_agreement`, beyond the matcher's disc) is the answer when
    every other one reaches less than `verify_agreement_ratio` of its agreement and it clears the
    confidence bar itself; a confident but wrong global pose is thus refused. The initial pose from
-   global localization goes through the same verification (`verify_hypotheses`, which the global_localizer node and
-   `rll eval place-recognition` also use). While lost the filter still holds the dead-reckoned
-   pose: a verified place inside its uncertainty (chi-square gate at `reloc_gate_probability` on
-   x, y) is taken at once; one outside it (a kidnap, or a look-alike place while the vehicle drives
+   global localization goes through the same verification (`verify_hypotheses`, which the
+   global_localizer node and `rll eval place-recognition` also use). While lost the filter still
+   holds the dead-reckoned pose: a verified place inside its uncertainty (chi-square gate at
+   `reloc_gate_probability` on x, y) is taken at once; one outside it (a kidnap, or a look-alike place while the vehicle drives
    where the map has nothing) only after `reloc_confirmations` verified answers in a row, taken at
    least `reloc_spacing_m` of travel apart, agree with each other once carried forward by the
    filter's motion (within `reloc_agree_m`, `reloc_agree_deg`). After a relocalization the

@@ -5,8 +5,9 @@ The tracking matcher scores a place within its 56 m disc and reports how peaked 
 match that disc equally peaked; what tells them apart lies further out (the next cross street, a
 gap between blocks). `map_agreement` is that second opinion: the share of the scan's strongest
 BEV pixels within a pixel or so of an occupied map cell, over a window reaching
-`radius_m` (100 m by default) around the matched radar pose. `Localizer.verify_hypotheses` uses it
-to judge a rival place (docs/tracking.md, "Verification").
+`LocalizerConfig.agreement_radius_m` (100 m) around the matched radar pose.
+`Localizer.verify_hypotheses` tells equally confident places apart by it (docs/tracking.md,
+section "Localizer").
 
 Frames: the BEV is in the radar frame (`tracking.bev.radar_bev`, docs/internal-api.md's image
 convention), the map window is fetched at the matched radar pose in the map frame with the same
