@@ -29,7 +29,7 @@ tracker:
     localizer.lost_after_failures: 3        # failed matches in a row -> lost
     localizer.lost_position_std_m: 5.0      # position std above this -> lost
     localizer.relocalize_every: 2           # while lost: scans between global-localization attempts
-    localizer.verify_candidates: 10         # global hypotheses checked with the matcher (one per /global_localization/pose)
+    localizer.verify_candidates: 15         # global hypotheses checked with the matcher (one per /global_localization/pose)
     localizer.verify_ratio: 0.7             # a verified place needs confidence >= this x the running baseline
     localizer.reloc_confirmations: 2        # while lost: agreeing answers needed for a place outside the dead-reckoning gate
     localizer.reloc_spacing_m: 4.0          #   taken at least this far apart

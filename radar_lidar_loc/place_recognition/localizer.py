@@ -47,7 +47,8 @@ class GlobalLocalizerConfig:
     unconfident_sigma_xy_m, unconfident_sigma_yaw_deg: what an unconfident answer reports.
     """
 
-    top_k: int = 10
+    # 40: the verifier's 15 distinct places (2 m apart) come from it (docs/place_recognition.md).
+    top_k: int = 40
     max_descriptor_distance: float = 0.6
     max_ratio: float = 0.95
     separation_m: float = 10.0

@@ -70,7 +70,7 @@ class GlobalLocalizerNodeConfig:
     map_dir: str = ""
     weights: str = ""
     verify: bool = True
-    verify_candidates: int = 10
+    verify_candidates: int = 15
     tracking_weights: str = ""
     radar: RadarInputConfig = field(default_factory=RadarInputConfig)
     base_to_radar_x: float = 0.0

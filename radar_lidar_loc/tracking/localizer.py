@@ -130,9 +130,11 @@ class LocalizerConfig:
     nis_probability: float = 0.9999999
     recover_after: int = 5
     relocalize_every: int = 2
-    # Urban 1 km drive, shipped weights: the right place was the embedding's top-1 for 53% of the
-    # radar scans and among its top 10 for 72%; checking 10 places costs ~1 s on this CPU.
-    verify_candidates: int = 10
+    # Validation-seed drives (950, every 4th scan, with the map agreement below): 15 places (from
+    # the descriptor's top 40) instead of 10 took urban / riverside verified R2L from 89.7 / 86.7 %
+    # to 94.1 / 89.2 % at precision 99.4 / 100 % (98.2 / 98.6 % with 10): the right place is more
+    # often among them, also as the rival that stops a wrong answer. ~60 ms per place on this CPU.
+    verify_candidates: int = 15
     verify_ratio: float = 0.7
     # Validation-seed drives (950, every 8th scan, tracking weights of 2026-12-15): 0.6 instead
     # gave precision 100 / 98.5 / 100 % (urban / riverside / campus) instead of 100 / 95.9 / 100 %
@@ -142,11 +144,12 @@ class LocalizerConfig:
     # A rival place as confident as the best within this ratio makes the answer ambiguous, unless
     # one of them agrees with the map out to agreement_radius_m (tracking/map_agreement.py) by
     # more than 1 / verify_agreement_ratio over every other (0 = confidence alone decides).
-    # Validation-seed drives (950, every 4th scan): 0.85 took single-scan verified R2L from
-    # 88.1 / 84.3 / 98.3 % to 90.3 / 87.3 / 98.3 % (urban / riverside / campus) at precision
-    # 98.2 / 97.3 / 100 % (99.4 / 97.9 / 100 % before).
+    # Validation-seed drives (950, every 4th scan, 15 places): 0.9 gave urban / riverside verified
+    # R2L 94.1 / 89.2 % at precision 99.4 / 100 % (0.85: 92.4 / 86.7 %, same precision; confidence
+    # alone: 89.2 / 81.3 %). With 10 places, 0.85 took urban / riverside / campus from 88.1 / 84.3 /
+    # 98.3 % to 90.3 / 87.3 / 98.3 %.
     verify_ambiguity_ratio: float = 0.8
-    verify_agreement_ratio: float = 0.85
+    verify_agreement_ratio: float = 0.9
     agreement_radius_m: float = 100.0
     agreement_quantile: float = 0.97
     agreement_tolerance_px: int = 1
