@@ -37,10 +37,10 @@ Per scan (`process`):
    global localization goes through the same verification (`verify_hypotheses`, which the
    global_localizer node and `rll eval place-recognition` also use). While lost the filter still
    holds the dead-reckoned pose: a verified place inside its uncertainty (chi-square gate at
-   `reloc_gate_probability` on x, y) is taken at once; one outside it (a kidnap, or a look-alike place while the vehicle drives
-   where the map has nothing) only after `reloc_confirmations` verified answers in a row, taken at
-   least `reloc_spacing_m` of travel apart, agree with each other once carried forward by the
-   filter's motion (within `reloc_agree_m`, `reloc_agree_deg`). After a relocalization the
+   `reloc_gate_probability` on x, y) is taken at once; one outside it (a kidnap, or a look-alike
+   place while the vehicle drives where the map has nothing) only after `reloc_confirmations`
+   verified answers in a row, taken at least `reloc_spacing_m` of travel apart, agree with each
+   other once carried forward by the filter's motion (within `reloc_agree_m`, `reloc_agree_deg`). After a relocalization the
    next `probation_scans` matches must keep a median confidence of `verify_ratio` x the baseline
    of before, else the track is declared lost again. On a simulated campus drive through 1.5 min
    of unmapped streets, single answers jumped the track 200-500 m to look-alike places 16 times,
@@ -133,7 +133,7 @@ class LocalizerConfig:
     # Validation-seed drives (950, every 4th scan, with the map agreement below): 15 places (from
     # the descriptor's top 40) instead of 10 took urban / riverside verified R2L from 89.7 / 86.7 %
     # to 94.1 / 89.2 % at precision 99.4 / 100 % (98.2 / 98.6 % with 10): the right place is more
-    # often among them, also as the rival that stops a wrong answer. ~60 ms per place on this CPU.
+    # often among them, also as the rival that stops a wrong answer. ~60-100 ms per place here.
     verify_candidates: int = 15
     verify_ratio: float = 0.7
     # Validation-seed drives (950, every 8th scan, tracking weights of 2026-12-15): 0.6 instead
