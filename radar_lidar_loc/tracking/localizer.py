@@ -526,8 +526,9 @@ class Localizer:
         need = self.cfg.verify_min_confidence if math.isnan(base) else self.cfg.verify_ratio * base
         matched = []  # (confidence, base pose, covariance, matched radar pose) of every match off the edge
         notes = []
+        bev = self._bev(scan, self.cfg.matcher.radar_px, velocity)  # one scan: one BEV for every place
         for hyp in self._hypotheses(gp):
-            match, pose, cov = self._match_at(scan, hyp, refine=True, velocity=velocity)
+            match, pose, cov = self._match_at(scan, hyp, refine=True, bev=bev)
             notes.append(f"({hyp.x:.1f}, {hyp.y:.1f}): confidence {match.confidence:.2f}"
                          + (" at edge" if match.at_edge else ""))
             if not match.at_edge:
@@ -585,15 +586,17 @@ class Localizer:
         return radar_bev(scan, self.cfg.matcher.resolution_m, width_px, v, self._doppler_beta())
 
     def _match_at(self, scan: PolarScan, base: Pose2, refine: bool,
-                  velocity: tuple[float, float, float] | None = None) -> tuple[MatchResult, Pose2, np.ndarray]:
+                  bev: np.ndarray | None = None) -> tuple[MatchResult, Pose2, np.ndarray]:
         """Match `scan` around base pose `base` (map window fetched there); (match, matched base pose,
         its covariance). `refine`: match once more from the result when it lands at the search edge.
-        `velocity`: base_link's, as in `verify_hypotheses` (None = the track's)."""
+        `bev`: the scan's matcher BEV when the caller made it already (`_bev`); None = made here with
+        the track's velocity."""
         cfg = self.cfg.matcher
         predicted_radar = base @ self.base_to_radar
         if self.matcher.needs_map(predicted_radar):
             self.matcher.set_map(self._fetch_window(predicted_radar), predicted_radar)
-        bev = self._bev(scan, cfg.radar_px, velocity)
+        if bev is None:
+            bev = self._bev(scan, cfg.radar_px, None)
         match = self.matcher.match(bev, predicted_radar)
         if refine and match.at_edge:
             if self.matcher.needs_map(match.pose):
