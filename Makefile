@@ -10,7 +10,7 @@ export RLL_TORCH_THREADS ?= 2
 # Radar scans are 1.5 MB messages: shared memory large enough for them (see the file).
 export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_large_messages.xml
 
-.PHONY: setup test test-all lint bench demo clean
+.PHONY: setup test test-all lint bench endurance demo clean
 
 setup: $(STAMP)
 
@@ -30,6 +30,11 @@ lint: setup
 
 bench: setup
 	$(PY) scripts/bench.py --json runs/bench.json
+
+# Not part of `make test`: >= 100 km of simulated driving, hours on 2 cores (README, "Endurance").
+# Maps are built once per world into ~/.cache/radar_lidar_loc/endurance and reused.
+endurance: setup
+	$(PY) scripts/endurance.py --km 100 --out runs/endurance.json
 
 demo: setup
 	$(VENV)/bin/rll demo --out runs/demo

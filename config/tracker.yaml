@@ -10,16 +10,20 @@ tracker:
     radar.encoder_size: 5600
     radar.rotation_hz: 4.0
     time_jump_threshold_s: 1.0    # a stamp this far backwards is a time jump (reset), less is out of order
-    map_dir: ""                   # read a map store directly instead of /map/local ("" = use /map/local)
+    map_dir: ""                   # "" = the map server's /map/local, asked for on /map/request; or read this map store
     base_to_radar_x: 0.0          # radar mounting on base_link (m, m, rad)
     base_to_radar_y: 0.0
     base_to_radar_yaw: 0.0
     publish_tf: false             # map -> odom TF (needs tf2_ros)
     global_pose_max_age_s: 2.0    # a /global_localization/pose older than this (vs the scan) is not used ...
-    global_pose_max_carry_s: 15.0 # ... unless odometry carries it to the scan: then up to this
+    global_pose_max_carry_s: 60.0 # ... unless odometry carries it to the scan: then up to this
     global_localizer_service: /global_localizer/relocalize   # called while lost
-    relocalize_min_interval_s: 2.0   # wall s between an answer and the next request (each costs a verification)
+    relocalize_min_interval_s: 1.0   # wall s between an answer and the next request (each costs a verification)
     odom_wait_s: 0.3              # wall s a scan waits for the /odom message after its stamp (then extrapolates)
+    max_scan_age_s: 1.0           # a scan this far behind the newest /odom on arrival is dropped: the node is behind
+    map_request.margin_m: 30.0    # ask for a new /map/local when the map a match reads + this is not in the window
+    map_request.lookahead_s: 3.0  # centre the request this far ahead along the velocity (s)
+    map_request.retry_s: 1.0      # repeat an unanswered request after this (wall s)
     localizer.method: shared_embedding      # shared_embedding | handcrafted | odometry_only
     localizer.weights: ""                   # "" = shipped radar_lidar_loc/nn/weights/tracking.pt
     localizer.motion_compensation: true
@@ -28,6 +32,9 @@ tracker:
     localizer.min_confidence: 0.1           # 1 - normalised entropy of the candidates; below: no update
     localizer.lost_after_failures: 3        # failed matches in a row -> lost
     localizer.lost_position_std_m: 5.0      # position std above this -> lost
+    localizer.weak_ratio: 0.5               # a match below this x the running confidence baseline is weak (failed)
+    localizer.failure_doubt_m: 1.5          # published covariance grows by this std (squared) per failed match in a row
+    localizer.failure_doubt_deg: 2.0
     localizer.relocalize_every: 2           # while lost: scans between global-localization attempts
     localizer.verify_candidates: 15         # global hypotheses checked with the matcher (one per /global_localization/pose)
     localizer.verify_ratio: 0.7             # a verified place needs confidence >= this x the running baseline

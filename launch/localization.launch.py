@@ -4,6 +4,8 @@
 
 Starts map_server, global_localizer and tracker with the parameter files in
 share/radar_lidar_loc/config; remap the radar topic with `radar_topic:=/your/driver/topic`.
+The map server and the global localizer read the map store; the tracker gets its map from the
+map server (/map/local, asked for on /map/request), as the shipped tracker.yaml says.
 """
 
 import os
@@ -23,12 +25,13 @@ def generate_launch_description():
     common = {"use_sim_time": use_sim_time}
 
     def node(executable: str) -> Node:
+        extra = [{"map_dir": map_dir}] if executable != "tracker" else []
         return Node(
             package="radar_lidar_loc",
             executable=executable,
             name=executable,
             output="screen",
-            parameters=[os.path.join(share, "config", f"{executable}.yaml"), common, {"map_dir": map_dir}],
+            parameters=[os.path.join(share, "config", f"{executable}.yaml"), common, *extra],
             remappings=[("/radar/polar", radar_topic)],
         )
 

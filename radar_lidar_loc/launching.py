@@ -99,7 +99,8 @@ class ProcessGroup:
         self._logs: dict[str, object] = {}
 
     def start(self, name: str, args: list[str]) -> subprocess.Popen:
-        log = open(self.log_dir / f"{name}.log", "w")
+        # Appended: a process started again under its name (a restarted node) keeps its earlier log.
+        log = open(self.log_dir / f"{name}.log", "a")
         self._logs[name] = log
         proc = subprocess.Popen(args, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
                                 preexec_fn=_take_sigint)

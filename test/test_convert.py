@@ -11,7 +11,15 @@ import numpy as np
 import pytest
 
 from radar_lidar_loc.cli import main as rll
-from radar_lidar_loc.datasets import TOPIC_GT, TOPIC_LIDAR, TOPIC_ODOM, TOPIC_RADAR, Session, get_converter
+from radar_lidar_loc.datasets import (
+    TOPIC_GT,
+    TOPIC_LIDAR,
+    TOPIC_ODOM,
+    TOPIC_RADAR,
+    Session,
+    get_converter,
+    pointcloud2_to_array,
+)
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.radar import PolarScan
@@ -26,6 +34,42 @@ def sample_pngs() -> list[Path]:
     return pngs
 
 
+def _check_oxford_sample_lidar(session: Session) -> None:
+    """The sample's real left Velodyne in the session: one sweep per valid line of
+    `velodyne_left.timestamps` whose .bin exists (the converter reads the list; the one .bin the
+    list lacks stays out), each with all of its file's points, finite, in frame `lidar`."""
+    velo = SAMPLE / "velodyne_left"
+    bins = sorted(velo.glob("*.bin"))
+    listed = [int(line.split()[0]) for line in (SAMPLE / "velodyne_left.timestamps").read_text().splitlines()
+              if line.split() and (len(line.split()) < 2 or int(line.split()[1]))]
+    expected = [t for t in listed if (velo / f"{t}.bin").is_file()]
+    if len(bins) < 2 or not expected:
+        pytest.fail(f"real Oxford lidar missing at {velo}: see {SAMPLE / 'README.md'}")
+    assert len(expected) < len(bins)  # the sample has a sweep its list does not name (README)
+    assert session.info.lidar["sensors"] == ["velodyne_left"]
+    assert session.has(TOPIC_LIDAR) and session.topics[TOPIC_LIDAR] == len(expected)
+    stamps = []
+    for _, _, msg in session.messages([TOPIC_LIDAR]):
+        assert msg.header.frame_id == "lidar"
+        t_ns = int(msg.header.stamp.sec) * 10**9 + int(msg.header.stamp.nanosec)
+        stamps.append(t_ns)
+        pts = pointcloud2_to_array(msg)
+        raw = np.fromfile(velo / f"{t_ns // 1000}.bin", dtype="<f4").reshape(4, -1)
+        assert pts.shape == (raw.shape[1], 4) and raw.shape[1] > 10_000  # every point, ~21k per sweep
+        assert np.isfinite(pts).all()
+        assert np.array_equal(pts[:, 3], raw[3])  # intensity kept as recorded
+        # A rigid transform (extrinsics): each point's distance from the sensor is kept, from wherever
+        # the Velodyne sits on the radar's frame.
+        p, r = pts[::97, :3].astype(np.float64), raw[:3, ::97].T.astype(np.float64)
+        # |p - c|^2 = |r|^2 for the sensor's position c: linear in (c, |c|^2).
+        centre = np.linalg.lstsq(np.column_stack([2 * p, -np.ones(len(p))]),
+                                 (p**2).sum(1) - (r**2).sum(1), rcond=None)[0][:3]
+        assert np.allclose(np.linalg.norm(pts[:, :3] - centre, axis=1), np.linalg.norm(raw[:3].T, axis=1),
+                           atol=2e-3)
+        assert centre[1] > 0.2, centre  # the left Velodyne sits left of the radar (REP-103 +y)
+    assert stamps == [t * 1000 for t in expected]
+
+
 def test_oxford_real_sample(tmp_path):
     out = tmp_path / "oxford_session"
     assert rll(["convert", "oxford", str(SAMPLE), "--out", str(out)]) == 0
@@ -34,7 +78,8 @@ def test_oxford_real_sample(tmp_path):
     with Session(out, require=[TOPIC_RADAR, TOPIC_GT]) as session:
         assert len(session) == len(pngs)
         assert session.info.provenance["source"] == "oxford"
-        assert not session.has(TOPIC_LIDAR) and not session.has(TOPIC_ODOM)
+        assert not session.has(TOPIC_ODOM)  # no vo/vo.csv in the sample
+        _check_oxford_sample_lidar(session)
         frames = list(session.radar_frames())
         for frame, png in zip(frames, pngs, strict=True):
             scan = PolarScan.from_oxford_png(png)

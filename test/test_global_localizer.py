@@ -160,11 +160,59 @@ def test_missing_map_and_bad_weights(tmp_path):
         def keyframes(self):
             raise AssertionError("map read before the weights were checked")
 
-    with pytest.raises(BadWeightsError, match="corrupt"):
+    with pytest.raises(BadWeightsError, match="corrupt") as err:
         GlobalLocalizer(_NoMapNeeded(), weights=bad)
+    _assert_one_line_not_weights(str(err.value), bad)
     with pytest.raises(BadWeightsError, match="does not exist"):
         GlobalLocalizer(_NoMapNeeded(), weights=tmp_path / "missing.pt")
     assert SHIPPED_WEIGHTS.name == "place_recognition.pt"
+    # Malicious pickles (torch's own archive format, and a bare pickle): refused unread (the payload
+    # would create a file), in one line that names the file, without torch's advice to load it unsafely.
+    for evil in _malicious_weights(tmp_path):
+        with pytest.raises(BadWeightsError) as err:
+            GlobalLocalizer(_NoMapNeeded(), weights=evil)
+        _assert_one_line_not_weights(str(err.value), evil)
+        assert not (tmp_path / "payload_ran").exists()
+    # A well-formed torch file that is not ours (no state_dict/meta) says the same.
+    import torch
+
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    with pytest.raises(BadWeightsError) as err:
+        GlobalLocalizer(_NoMapNeeded(), weights=other)
+    _assert_one_line_not_weights(str(err.value), other)
+
+
+class _OpensAFile:
+    """Pickles as a call of `open(path, "w")`: what a malicious weights file would run on load."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def __reduce__(self):
+        import builtins
+
+        return (builtins.open, (str(self.path), "w"))
+
+
+def _malicious_weights(tmp_path: Path) -> list[Path]:
+    """Two files whose load would run code (create tmp_path/payload_ran): torch.save's zip archive
+    of a dict shaped like ours, and a bare pickle."""
+    import pickle
+
+    import torch
+
+    payload = _OpensAFile(tmp_path / "payload_ran")
+    archive, bare = tmp_path / "evil.pt", tmp_path / "evil.pkl"
+    torch.save({"state_dict": {}, "meta": payload}, archive)
+    bare.write_bytes(pickle.dumps(payload))
+    return [archive, bare]
+
+
+def _assert_one_line_not_weights(message: str, path: Path) -> None:
+    assert "\n" not in message.strip(), message
+    assert str(path) in message and "not a radar_lidar_loc weights file" in message, message
+    assert "rll train" in message and "weights_only" not in message, message
 
 
 # ---------------------------------------------------------------------------------------- the node
@@ -248,6 +296,191 @@ def test_node_publishes_pose_near_truth_rejects_bad_scans_and_relocalizes(small_
     assert "pose x=" in client.stdout
 
 
+class _Lines:
+    """A process's output, read line by line in a thread (the test can wait for a line and still
+    read everything at the end)."""
+
+    def __init__(self, proc) -> None:
+        import threading
+
+        self.lines: list[str] = []
+        self.thread = threading.Thread(target=self._read, args=(proc.stdout,), daemon=True)
+        self.thread.start()
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            self.lines.append(line)
+
+    def wait_for(self, needle: str, timeout: float) -> bool:
+        import time
+
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if any(needle in line for line in list(self.lines)):
+                return True
+            if not self.thread.is_alive():
+                return False
+            time.sleep(0.1)
+        return False
+
+    def text(self) -> str:
+        return "".join(self.lines)
+
+
+def _query_scans(gen, poses, out: Path, n: int = 3) -> list[Path]:
+    """Query-day scans along the street (as in the test above) written as Oxford PNGs."""
+    out.mkdir()
+    paths = []
+    for k, i in enumerate(range(60, 60 + 15 * n, 15)):
+        truth = poses[i] @ Pose2(0.4, 0.6, math.radians(-15.0))
+        scan = gen.radar_scan(truth, day=1, stamp_us=1_700_000_000_000_000 + k * 250_000,
+                              rng=np.random.default_rng(7 + k))
+        paths.append(out / f"{k:06d}.png")
+        scan.to_oxford_png(paths[-1])
+    return paths
+
+
+def _damage_tiles_the_verifier_needs(mdir: Path, scan_png: Path) -> tuple[str, str]:
+    """Overwrite with garbage the tile under the descriptor's answer for the scan (the verifier's
+    first place: its map window is read first) and truncate the nearest other tile that window
+    covers. Returns (garbage tile id, truncated tile id)."""
+    from radar_lidar_loc.mapping import MapStore
+    from radar_lidar_loc.radar import PolarScan
+    from radar_lidar_loc.tracking.localizer import LocalizerConfig
+
+    store = MapStore(mdir)
+    gp = GlobalLocalizer(store).localize(PolarScan.from_oxford_png(scan_png))  # descriptors only
+    first = store._index[store.grid.tile_of(gp.pose.x, gp.pose.y)]
+    # The matcher's map window at a place: a square of this half-width around it, at any yaw, so
+    # every tile closer than that to the place is read.
+    m = LocalizerConfig().matcher
+    reach = 0.5 * m.anchor_px * m.resolution_m
+    t = store.grid.tile_size_m
+
+    def distance(ij: tuple[int, int]) -> float:
+        dx = max(ij[0] * t - gp.pose.x, 0.0, gp.pose.x - (ij[0] + 1) * t)
+        dy = max(ij[1] * t - gp.pose.y, 0.0, gp.pose.y - (ij[1] + 1) * t)
+        return math.hypot(dx, dy)
+
+    near = sorted((distance(ij), tid) for ij, tid in store._index.items() if tid != first)
+    assert near and near[0][0] < 0.5 * reach, (near, reach)
+    second = near[0][1]
+    garbage = store.tile_path(first)
+    garbage.write_bytes(np.random.default_rng(3).integers(0, 256, garbage.stat().st_size, dtype=np.uint8).tobytes())
+    truncated = store.tile_path(second)
+    truncated.write_bytes(truncated.read_bytes()[: truncated.stat().st_size // 2])
+    return first, second
+
+
+@pytest.mark.slow
+def test_node_lives_on_with_unreadable_map_tiles(small_map, tmp_path, ros_env, processes):
+    """Two tiles the verification needs are unreadable (garbage, truncated) in the node's map: it
+    starts, localizes with those tiles read as unknown area, logs each bad tile once naming its file
+    and what to do, reports them in /diagnostics (ERROR) and keeps answering ~/relocalize."""
+    import json
+    import subprocess
+    import sys
+
+    from conftest import TOOLS
+
+    src, gen, poses = small_map
+    env = _env(ros_env, 134)
+    mdir = tmp_path / "map"
+    shutil.copytree(src, mdir)
+    scans = _query_scans(gen, poses, tmp_path / "scans")
+    garbage, truncated = _damage_tiles_the_verifier_needs(mdir, scans[0])
+    node = processes.python([*NODE, "-p", f"map_dir:={mdir}"], env)
+    log = _Lines(node)
+    assert log.wait_for("waiting for /radar/polar", 120), log.text()  # started: the map opened fine
+    diag_out = tmp_path / "diag.jsonl"
+    diag_l = processes.python([str(TOOLS / "echo.py"), "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray",
+                               str(diag_out), "--timeout", "150", "--until-contains",
+                               '"key": "bad_tiles", "value": "2"'], env)
+    pub = processes.python([str(TOOLS / "publish_radar.py"), str(scans[0].parent), "--rate", "1"], env)
+    assert pub.wait(timeout=90) == 0
+    assert diag_l.wait(timeout=160) == 0, log.text()
+    assert node.poll() is None, log.text()
+    status = [st for st in json.loads(diag_out.read_text().splitlines()[-1])["status"]
+              if st["name"].startswith("global_localizer")][0]
+    values = {kv["key"]: kv["value"] for kv in status["values"]}
+    assert values["bad_tile_ids"] == ",".join(sorted((garbage, truncated)))
+    assert int(values["localizations"]) >= 1 and values["localization_errors"] == "0"
+    assert status["level"] in ([2], 2, b"\x02"), status["level"]  # ERROR
+    assert status["message"].startswith("2 unreadable map tile(s)") and "rll build-map" in status["message"]
+    # It still answers, twice (the second request localizes the same scan again: no new report).
+    for _ in range(2):
+        client = subprocess.run([sys.executable, "-c", TRIGGER_CLIENT], env=env, capture_output=True, text=True,
+                                timeout=120)
+        assert client.stdout.startswith(("SUCCESS", "FAILURE")), client.stdout + client.stderr
+        assert node.poll() is None
+    processes.stop_all()
+    log.thread.join(timeout=10)
+    out = log.text()
+    assert node.returncode == 0, out
+    assert "Traceback" not in out and "fatal" not in out, out
+    for tid in (garbage, truncated):
+        lines = [line for line in out.splitlines() if f"map tile '{tid}'" in line]
+        assert len(lines) == 1, out  # once, however many localizations read the tile
+        assert str(mdir / "tiles" / f"{tid}.png") in lines[0] and "rebuild the map with rll build-map" in lines[0]
+    assert "truncated" in [line for line in out.splitlines() if f"'{truncated}'" in line][0]
+
+
+@pytest.mark.slow
+def test_node_counts_and_survives_other_localization_errors(small_map, tmp_path, ros_env, monkeypatch, capfd):
+    """A map error the store raises while verifying (the store set back to its default "raise"
+    policy, on a real unreadable tile) is not a bad scan: `_localize` answers a failure, counts it in
+    /diagnostics, logs it throttled, and the node's callbacks keep working."""
+    import rclpy
+    from std_srvs.srv import Trigger
+
+    from radar_lidar_loc.radar import PolarScan
+    from radar_lidar_loc.ros.common import DiagnosticsReporter, image_msg_from_scan, scan_from_image_msg
+    from radar_lidar_loc.ros.global_localizer_node import GlobalLocalizerNode
+
+    src, gen, poses = small_map
+    env = _env(ros_env, 135)
+    for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RLL_TORCH_THREADS"):
+        monkeypatch.setenv(key, env[key])
+    mdir = tmp_path / "map"
+    shutil.copytree(src, mdir)
+    scans = _query_scans(gen, poses, tmp_path / "scans", n=1)
+    damaged = _damage_tiles_the_verifier_needs(mdir, scans[0])
+    rclpy.init(args=["--ros-args", "-p", f"map_dir:={mdir}"])
+    gln = None
+    try:
+        gln = GlobalLocalizerNode()
+        assert gln.store.bad_tile_policy == "unknown"  # what the node opens its map with
+        gln.store.bad_tile_policy = "raise"  # the store's default: a bad tile raises BadMapError
+        msg = image_msg_from_scan(PolarScan.from_oxford_png(scans[0]))
+        capfd.readouterr()
+        gln._handle(msg, scan_from_image_msg)  # the /radar/polar callback: localizes the first scan
+        assert gln.diag.counters["localization_errors"] == 1
+        assert gln.diag.counters["scans_received"] == 1 and gln.diag.counters["scans_rejected"] == 0
+        assert gln.diag.level == DiagnosticsReporter.ERROR and "localization failed" in gln.diag.message
+        (bad,) = gln.store.bad_tiles  # the first damaged tile the verification read raised
+        assert bad in damaged and f"map tile '{bad}'" in gln.diag.values["last_error"]
+        response = gln._on_relocalize(Trigger.Request(), Trigger.Response())  # the ~/relocalize service
+        assert not response.success and response.message.startswith("localization failed: map tile")
+        assert gln.diag.counters["localization_errors"] == 2
+        # The bad tile is also reported as such (the store recorded it), once.
+        assert gln.diag.values["bad_tiles"] == 1 and gln.diag.values["bad_tile_ids"] == bad
+        err = capfd.readouterr().err
+        assert err.count("global localization failed") == 1, err  # the second one within 5 s: throttled
+        assert err.count(f"map tile '{bad}'") == 2, err  # that line, and the bad tile's own report once
+        assert "rebuild the map with rll build-map and restart global_localizer" in err
+        # The same node, the store back to "unknown": it localizes again.
+        gln.store.bad_tile_policy = "unknown"
+        response = gln._on_relocalize(Trigger.Request(), Trigger.Response())
+        assert gln.diag.counters["localization_errors"] == 2 and gln.diag.counters["localizations"] == 1
+        assert response.message and not response.message.startswith("localization failed")
+        assert gln.diag.level == DiagnosticsReporter.ERROR  # the map still has bad tiles
+        assert sorted(gln.store.bad_tiles) == sorted(damaged) and gln.diag.values["bad_tiles"] == 2
+    finally:
+        if gln is not None:
+            gln.node.destroy_node()
+        rclpy.shutdown()
+
+
 def test_node_refuses_to_start_without_map_or_with_bad_weights(tmp_path, ros_env, processes):
     env = _env(ros_env, 132)
     p = processes.python([*NODE, "-p", f"map_dir:={tmp_path / 'no_map'}"], env)
@@ -255,9 +488,17 @@ def test_node_refuses_to_start_without_map_or_with_bad_weights(tmp_path, ros_env
     assert p.returncode == 1 and "map" in out.lower() and "fatal" in out
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"\x00" * 64)
-    p = processes.python([*NODE, "-p", f"map_dir:={tmp_path}", "-p", f"weights:={bad}"], env)
-    out, _ = p.communicate(timeout=60)
-    assert p.returncode == 1 and "corrupt" in out
+    evil = _malicious_weights(tmp_path)[0]
+    for weights in (bad, evil):
+        p = processes.python([*NODE, "-p", f"map_dir:={tmp_path}", "-p", f"weights:={weights}"], env)
+        out, _ = p.communicate(timeout=60)
+        assert p.returncode == 1 and "corrupt" in out
+        # One fatal line naming the file; nothing of torch's (no advice, no warning, no traceback).
+        fatal = [line for line in out.splitlines() if "fatal" in line]
+        assert len(fatal) == 1, out
+        _assert_one_line_not_weights(fatal[0], weights)
+        assert "weights_only" not in out and "Traceback" not in out and "Warning" not in out, out
+    assert not (tmp_path / "payload_ran").exists()
     p = processes.python(NODE[:2], env)
     out, _ = p.communicate(timeout=60)
     assert p.returncode == 1 and "map_dir" in out

@@ -178,6 +178,17 @@ def test_backward_time_jump_resets(world):
     assert not loc.initialized
 
 
+def _verifier_confidences(loc: Localizer, scan, gp) -> list[float]:
+    """Match confidences of `gp`'s hypotheses computed as `Localizer.verify_hypotheses` computes them
+    (same hypotheses and order, matcher starting without a map window, one BEV; at-edge matches left
+    out as it leaves them out); the matcher is left without a window, as the verifier leaves it."""
+    loc.matcher.clear_map()
+    bev = loc._bev(scan, loc.cfg.matcher.radar_px, None)
+    matches = [loc._match_at(scan, h, refine=True, bev=bev)[0] for h in loc._hypotheses(gp)]
+    loc.matcher.clear_map()
+    return [m.confidence for m in matches if not m.at_edge]
+
+
 def test_verification_refuses_look_alike_places_and_accepts_a_distinct_one():
     """Two identical copies of a place verify equally well: ambiguous; a unique place: verified."""
     from radar_lidar_loc.place_recognition.localizer import GlobalPose
@@ -196,9 +207,16 @@ def test_verification_refuses_look_alike_places_and_accepts_a_distinct_one():
     # A bar between the two copies' confidences lets only one pass: still no answer, not one that is
     # wrong half the time. The other fits nearly as well; without the wide map agreement that is
     # ambiguous; with it, the place that agrees with the map best is the one below the bar.
-    conf = sorted(loc._match_at(scan, h, refine=True)[0].confidence for h in (twin, truth))
+    # The confidences are the verifier's own: its hypotheses (the twin and the offset candidate near
+    # the truth, not the truth itself), in its order, from no map window, one BEV for all, as
+    # `verify_hypotheses` matches them; the bar sits mid-gap, and the gap must be far wider than
+    # floating-point noise, so which side each lands on is not up to rounding.
+    conf = sorted(_verifier_confidences(loc, scan, gp))
+    noted = sorted(float(c) for c in re.findall(r"\): confidence ([0-9.]+)", loc.last_verification))
+    assert len(conf) == len(noted) == 2, (conf, loc.last_verification)
+    assert np.allclose(noted, conf, atol=0.006), (noted, conf, loc.last_verification)  # the same numbers
     assert conf[1] - conf[0] < 0.1 * conf[1]
-    assert conf[0] < conf[1]
+    assert conf[1] - conf[0] > 0.005, conf  # a real gap: the bar is >= 0.0025 from either side
     loc.cfg.verify_min_confidence = 0.5 * (conf[0] + conf[1])
     assert loc.verify_hypotheses(scan, gp) is None
     assert loc.last_verification.startswith("no hypothesis verified: the place that agrees best with the map")

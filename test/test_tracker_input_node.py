@@ -69,17 +69,29 @@ def test_global_pose_is_carried_by_odometry_or_refused_when_too_old():
     carried.scan_stamp_ns = 5_500_000_000  # 4.5 s later
     gp = carried.localize(None)
     assert gp.confident and abs(gp.pose.x - 100.0) < 1e-9 and abs(gp.pose.y - 95.0) < 1e-9  # 45 m along its heading
-    assert not carried.localize(None).confident  # used once only
+    assert carried.localize(None) is None and "used already" in carried.reason  # used once only, never re-checked
 
     blind = TopicGlobalLocalizer(2.0, lambda _stamp: None, 15.0)
     blind.offer(1_000_000_000, Pose2(100.0, 50.0, 0.0), np.eye(3))
     blind.scan_stamp_ns = 5_500_000_000
-    gp = blind.localize(None)
-    assert not gp.confident and "too old" in gp.reason
+    assert blind.localize(None) is None and "odometry does not carry it" in blind.reason
     carried.offer(1_000_000_000, Pose2(100.0, 50.0, 0.0), np.eye(3))
     carried.used_stamp = None
     carried.scan_stamp_ns = 20_000_000_000  # 19 s: beyond max_carry_s
-    assert "too old" in carried.localize(None).reason
+    assert carried.localize(None) is None and "19.0 s from the scan" in carried.reason
+
+    # An answer whose place the map source does not hold yet stays unused and says where the map
+    # is wanted; once the map covers it, it is handed out (carried to the newer scan).
+    have_map = {"ok": False}
+    waiting = TopicGlobalLocalizer(2.0, odom_at, 15.0, covers=lambda _pose: have_map["ok"])
+    waiting.offer(1_000_000_000, Pose2(100.0, 50.0, 0.0), np.eye(3))
+    waiting.scan_stamp_ns = 2_000_000_000
+    assert waiting.localize(None) is None and waiting.wanted is not None and abs(waiting.wanted.x - 110.0) < 1e-9
+    assert waiting.has_new and "waiting for the map" in waiting.reason
+    have_map["ok"] = True
+    waiting.scan_stamp_ns = 3_000_000_000
+    gp = waiting.localize(None)
+    assert gp.confident and abs(gp.pose.x - 120.0) < 1e-9 and waiting.wanted is None and not waiting.has_new
 
 
 def test_odometry_velocity_is_the_body_frame_velocity_around_a_stamp():

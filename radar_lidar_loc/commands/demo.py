@@ -3,7 +3,8 @@
 1. simulate the town's map drive and query drive (reused from the cache when present),
 2. build the lidar map store from the map drive (cached too),
 3. start `map_server`, `global_localizer` and `tracker` as separate processes with
-   `use_sim_time`, and a recorder of `/radar_pose` as a fourth,
+   `use_sim_time` (the tracker gets its map from map_server, as by default), and a recorder of
+   `/radar_pose` as a fourth,
 4. replay the query drive's radar and odometry with `/clock`,
 5. score the recorded `/radar_pose` against ground truth beside the odometry-only baseline, and
    the same data offline through `rll eval tracking` (the same `Localizer`),
@@ -91,8 +92,9 @@ def _live_run(query: Path, map_dir: Path, run_dir: Path, rate: float) -> tuple[P
                            ["--ros-args", *sim_time, "-p", f"map_dir:={map_dir}"])
         group.start_module("global_localizer", "radar_lidar_loc.ros.global_localizer_node",
                            ["--ros-args", *sim_time, "-p", f"map_dir:={map_dir}", *extrinsic])
+        # The tracker as a user starts it: its map comes from map_server (the shipped default).
         group.start_module("tracker", "radar_lidar_loc.ros.tracker_node",
-                           ["--ros-args", *sim_time, "-p", f"map_dir:={map_dir}", *extrinsic])
+                           ["--ros-args", *sim_time, *extrinsic])
         group.start_module("recorder", "radar_lidar_loc.ros.pose_recorder", [str(prefix), "--ros-args", *sim_time])
         # Each node's start-up line once it has loaded what it needs.
         ready = {"map_server": "tiles, /map", "global_localizer": "ready in", "tracker": "listening on /radar/polar",

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -39,20 +41,47 @@ def save_weights(state_dict: dict, path: str | Path, meta: dict[str, Any]) -> No
     os.replace(tmp, path)
 
 
+_NOT_WEIGHTS = "retrain with `rll train ...` or reinstall the package"
+
+
 def load_weights(path: str | Path) -> tuple[dict, dict]:
-    """Read `(state_dict, meta)`; raise `BadWeightsError` naming the file on any problem."""
+    """Read `(state_dict, meta)`; raise `BadWeightsError` naming the file on any problem.
+
+    Any file torch's safe loader refuses (a pickle holding code or other objects, garbage, a
+    truncated archive) is one line naming the file and what to do; torch's own multi-line advice
+    (which suggests loading untrusted files unsafely) is never passed on, nor its warnings.
+    """
     import torch
 
     path = Path(path)
     if not path.is_file():
         raise BadWeightsError(f"weights file {path} does not exist: train with `rll train ...` or reinstall the package")
     try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # e.g. "Detected pickle protocol 4": the error below says it all
+            blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for corrupt files
-        raise BadWeightsError(f"weights file {path} is corrupt or not a weights file ({type(exc).__name__}: {exc})") from exc
+        raise BadWeightsError(f"weights file {path} is corrupt or not a radar_lidar_loc weights file "
+                              f"({_load_failure(exc)}): {_NOT_WEIGHTS}") from None
     if not isinstance(blob, dict) or "state_dict" not in blob or "meta" not in blob:
-        raise BadWeightsError(f"weights file {path} lacks 'state_dict'/'meta': not written by radar_lidar_loc")
+        raise BadWeightsError(f"weights file {path} is not a radar_lidar_loc weights file (it lacks "
+                              f"'state_dict'/'meta'): {_NOT_WEIGHTS}")
     return blob["state_dict"], blob["meta"]
+
+
+def _load_failure(exc: Exception) -> str:
+    """A short plain reason why torch's safe loader refused a file, without torch's advice."""
+    text = str(exc)
+    if "Weights only load failed" in text or "WeightsUnpickler" in text:
+        m = re.search(r"Unsupported global: GLOBAL ([\w.]{1,80})", text)
+        if m:
+            return f"it would call or build the Python object {m.group(1)}, which no weights file holds; not loaded"
+        return "not data the safe loader accepts: garbage, or a pickle of other objects"
+    lines = text.strip().splitlines()
+    first = " ".join(lines[0].split()).split(". ")[0] if lines else ""
+    if not first or "weights_only" in first:
+        return type(exc).__name__
+    return f"{type(exc).__name__}: {first[:160]}"
 
 
 def load_into(model, path: str | Path) -> dict:

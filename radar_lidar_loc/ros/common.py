@@ -50,6 +50,13 @@ def sensor_qos() -> QoSProfile:
     return qos_profile_sensor_data
 
 
+def latest_sensor_qos() -> QoSProfile:
+    """Sensor data where only the newest message matters: best effort, keep last 1 (a slow
+    subscriber gets the newest scan, never a queue of old ones)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
 def reliable_qos(depth: int = 10) -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
@@ -59,7 +66,6 @@ def latched_qos() -> QoSProfile:
     """Reliable + transient_local, depth 1: late subscribers get the last message (maps, poses)."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
 
 
 # Deep best-effort queue (matches reliable and best-effort publishers): ~5 s of 20 Hz odometry, so
@@ -153,8 +159,13 @@ class DiagnosticsReporter:
         self.values[key] = value
 
     def status(self, level: int, message: str) -> None:
+        """Set the status; a change is published at once (a loss is seen when it happens, not up to
+        a period later)."""
+        changed = (level, message) != (self.level, self.message)
         self.level = level
         self.message = message
+        if changed:
+            self.publish()
 
     def publish(self) -> None:
         st = DiagnosticStatus()

@@ -10,6 +10,10 @@ the following scans. With `verify` (default), the top `verify_candidates` places
 the tracking matcher against the map (`GlobalLocalizer`'s verifier, docs/place_recognition.md) and
 only a verified place is published, with the match's covariance. Bad scans are rejected with a
 throttled log line and counted. Missing map or bad weights: one clear line and exit code 1 at start.
+A map tile that turns out unreadable (truncated, corrupt, garbage) when the verifier needs it is read
+as unknown area: it is logged once, naming the file, counted in `/diagnostics` (`bad_tiles`, status
+ERROR until the map is rebuilt), and the node keeps answering. Any other error while localizing is
+logged (throttled), counted (`localization_errors`) and answered as a failure; the node lives on.
 
 With `use_sequence` (default) and wheel odometry on `/odom` (`nav_msgs/Odometry`, optional), each
 scan also enters a `SequenceLocalizer` once odometry has reached its stamp (interpolated there, as
@@ -20,7 +24,9 @@ does it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import re
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -30,7 +36,7 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CompressedImage, Image
 from std_srvs.srv import Trigger
 
-from radar_lidar_loc.errors import BadInputError
+from radar_lidar_loc.errors import BadInputError, RllError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.nn.weights import load_weights
 from radar_lidar_loc.place_recognition.localizer import SHIPPED_WEIGHTS, GlobalLocalizerConfig
@@ -109,7 +115,10 @@ class GlobalLocalizerNode:
         t0 = time.perf_counter()
         # Weights first: a bad weights file is reported even when the map is also wrong.
         load_weights(self.cfg.weights or SHIPPED_WEIGHTS)
-        store = MapStore(self.cfg.map_dir)
+        # "unknown": a tile found unreadable while verifying is unknown area (reported by
+        # `_report_bad_tiles`) instead of an exception that would stop the node.
+        store = MapStore(self.cfg.map_dir, bad_tiles="unknown")
+        self.store = store
         verifier = None
         if self.cfg.verify:
             from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig
@@ -121,18 +130,23 @@ class GlobalLocalizerNode:
         self.localizer = GlobalLocalizer(store, self.cfg.weights or None, self.cfg.localizer, verifier)
         self.log = ThrottledLog(self.node, 5.0)
         self.diag = DiagnosticsReporter(self.node, "global localization")
-        for key in ("scans_received", "scans_rejected", "localizations", "confident", "unconfident", "published"):
+        for key in ("scans_received", "scans_rejected", "localizations", "confident", "unconfident", "published",
+                    "localization_errors"):
             self.diag.count(key, 0)
+        self._bad_tiles_reported: set[str] = set()
+        self._last_status = (DiagnosticsReporter.WARN, "waiting for a radar scan")
+        self.diag.set("bad_tiles", 0)
         self.diag.set("keyframes", len(self.localizer))
         self.diag.set("weights_hash", self.localizer.model.hash)
         self.diag.set("verify_candidates", self.cfg.verify_candidates if self.cfg.verify else 0)
-        self.diag.status(DiagnosticsReporter.WARN, "waiting for a radar scan")
+        self._status(*self._last_status)
         self.pub = self.node.create_publisher(PoseWithCovarianceStamped, "/global_localization/pose", latched_qos())
         self.node.create_subscription(Image, "/radar/polar", self._on_image, sensor_qos())
         self.node.create_subscription(CompressedImage, "/radar/polar/compressed", self._on_compressed, sensor_qos())
         self.node.create_service(Trigger, "~/relocalize", self._on_relocalize)
         self._latest: tuple[int, PolarScan] | None = None
         self._pending = True  # localize on the first scan
+        self._answered_stamp: int | None = None  # stamp of the scan answered last
         self.sequence = SequenceLocalizer(self.localizer, self.cfg.sequence) if self.cfg.use_sequence else None
         self._odom = OdometryHistory(5 * ODOM_MAX_GAP_NS)
         # Scans waiting for odometry to reach their stamp, and the newest scan in the sequence.
@@ -208,16 +222,45 @@ class GlobalLocalizerNode:
 
     # ------------------------------------------------------------------ localization
     def _localize(self) -> tuple[bool, str]:
+        """Localize the latest scan: (success, the answer in words), as ~/relocalize answers."""
+        try:
+            return self._localize_latest()
+        except RllError as exc:  # anything but a bad scan (handled inside): say so, count it, live on
+            self.diag.count("localization_errors")
+            self.diag.set("last_error", str(exc))
+            self._status(DiagnosticsReporter.ERROR, f"localization failed: {exc}")
+            self.log.error("error:" + re.sub(r"[-0-9.]+", "#", str(exc)), f"global localization failed: {exc}")
+            self._pending = self.cfg.retry_until_confident
+            return False, f"localization failed: {exc}"
+        finally:
+            self._report_bad_tiles()
+
+    def _localize_latest(self) -> tuple[bool, str]:
         if self._latest is None:
             return False, "no radar scan received yet: publish /radar/polar first"
         stamp_ns, scan = self._latest
+        if stamp_ns == self._answered_stamp:
+            # Asked again before a new scan came (the node was busy): the same scan would give the
+            # same answer, so answer the next scan instead.
+            self._pending = True
+            return False, "the latest radar scan was answered already: answering the next one"
         try:
+            result = None
             if self._sequence_ready(stamp_ns):
-                stamp_ns, scan = self._seq_newest
-                velocity = self._odom.velocity(stamp_ns, VELOCITY_WINDOW_S)
-                result = self.sequence.localize(self.base_to_radar, scan, velocity)
-            else:
+                seq_ns, seq_scan = self._seq_newest
+                velocity = self._odom.velocity(seq_ns, VELOCITY_WINDOW_S)
+                result = self.sequence.localize(self.base_to_radar, seq_scan, velocity)
+                if result.confident:
+                    stamp_ns, scan = seq_ns, seq_scan
+                else:
+                    # The sequence may span a jump (a kidnap, a gap in the odometry): the latest scan
+                    # alone is asked at once rather than on the next request.
+                    seq_reason = result.reason
+                    result = self.localizer.localize(scan, self.base_to_radar)
+                    result = dataclasses.replace(result, reason=f"{result.reason} (the sequence of scans: {seq_reason})")
+            if result is None:
                 result = self.localizer.localize(scan, self.base_to_radar)
+            self._answered_stamp = stamp_ns
         except BadInputError as exc:
             self._reject(exc)
             self._latest = None
@@ -228,7 +271,7 @@ class GlobalLocalizerNode:
         self.diag.set("last_reason", result.reason)
         if not result.confident:
             self.diag.count("unconfident")
-            self.diag.status(DiagnosticsReporter.WARN, result.reason)
+            self._status(DiagnosticsReporter.WARN, result.reason)
             self.log.warn("unconfident", f"global localization: {result.reason}")
             self._pending = self.cfg.retry_until_confident
             return False, result.reason
@@ -240,9 +283,38 @@ class GlobalLocalizerNode:
         self._pending = False
         text = (f"pose x={p.x:.2f} y={p.y:.2f} yaw={math.degrees(p.yaw):.1f} deg, sigma_xy "
                 f"{math.sqrt(max(result.covariance[0, 0], result.covariance[1, 1])):.1f} m; {result.reason}")
-        self.diag.status(DiagnosticsReporter.OK, "localized: " + text)
+        self._status(DiagnosticsReporter.OK, "localized: " + text)
         self.node.get_logger().info(f"global localization published: {text} ({result.query_ms:.0f} ms)")
         return True, text
+
+    def _report_bad_tiles(self) -> None:
+        """Log each map tile the store found unreadable once, and keep /diagnostics on it."""
+        bad = dict(self.store.bad_tiles)  # tile id -> the store's message (names the file)
+        new = sorted(set(bad) - self._bad_tiles_reported)
+        if not new:
+            return
+        for tid in new:
+            self._bad_tiles_reported.add(tid)
+            what = re.sub(r";\s*rebuild the map.*$", "", bad[tid])  # said once, below
+            path = str(self.store.tile_path(tid))
+            if path not in what:
+                what = f"map tile '{tid}' ({path}): {what}"
+            self.node.get_logger().error(
+                f"{what}. The verifier reads this tile as unknown area, so places on it may not verify: "
+                f"rebuild the map with rll build-map and restart global_localizer")
+        self.diag.set("bad_tiles", len(bad))
+        self.diag.set("bad_tile_ids", ",".join(sorted(bad)))
+        self._status(*self._last_status)
+
+    def _status(self, level: int, message: str) -> None:
+        """The /diagnostics status; ERROR, saying so first, while the map has unreadable tiles."""
+        self._last_status = (level, message)
+        bad = self.store.bad_tiles
+        if bad:
+            level = DiagnosticsReporter.ERROR
+            message = (f"{len(bad)} unreadable map tile(s) ({', '.join(sorted(bad))}) read as unknown area: rebuild "
+                       f"the map with rll build-map; {message}")
+        self.diag.status(level, message)
 
     def _sequence_ready(self, latest_ns: int) -> bool:
         """A full sequence whose newest scan is recent (odometry lags the radar by little)."""

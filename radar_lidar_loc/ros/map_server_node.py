@@ -6,8 +6,11 @@ Publishes (reliable + transient_local, so late subscribers get the last message)
   latest centre, re-published only once the centre has moved `update_distance_m` from the centre
   of the last published window.
 
-The centre comes from `/radar_pose` (PoseWithCovarianceStamped, frame `map`) or `/map/request`
-(PointStamped, frame `map`; other frames are rejected and counted). Both grids follow the
+The centre comes from `/map/request` (PointStamped, frame `map`; other frames are rejected and
+counted: the tracker asks for the window it needs, around its initial or global pose and ahead of
+the vehicle) or `/radar_pose` (PoseWithCovarianceStamped, frame `map`, for clients that only
+publish a pose). A request holds the centre for `request_hold_s` (wall time): a lost tracker's
+dead-reckoned `/radar_pose` does not take the window away from the place it asked for. Both grids follow the
 OccupancyGrid convention: row-major from the origin corner (cell (0, 0) at `info.origin`, yaw 0),
 +x along columns, values 0..100, -1 unknown (outside the map or an unreadable tile).
 
@@ -46,9 +49,12 @@ class MapServerConfig:
     """Parameters of `map_server` (config/map_server.yaml). Metres unless stated."""
 
     map_dir: str = ""
-    window_size_m: float = 200.0
-    window_resolution_m: float = 0.5
+    # 300 m: the tracker's matches read 62 m around the radar, plus room to drive before the next
+    # window. 0.25 m: the map store's own cells, so the tracker sees the same map as from map_dir.
+    window_size_m: float = 300.0
+    window_resolution_m: float = 0.25
     update_distance_m: float = 20.0
+    request_hold_s: float = 10.0
     full_map_resolution_m: float = 1.0
     cache_tiles: int = 64
     frame_id: str = "map"
@@ -62,6 +68,8 @@ class MapServerConfig:
                 raise BadInputError(f"parameter '{name}' must be a positive number, got {v}")
         if not (math.isfinite(self.update_distance_m) and self.update_distance_m >= 0):
             raise BadInputError(f"parameter 'update_distance_m' must be >= 0, got {self.update_distance_m}")
+        if not (math.isfinite(self.request_hold_s) and self.request_hold_s >= 0):
+            raise BadInputError(f"parameter 'request_hold_s' must be >= 0, got {self.request_hold_s}")
         if self.cache_tiles < 1:
             raise BadInputError(f"parameter 'cache_tiles' must be >= 1, got {self.cache_tiles}")
         if self.window_size_m / self.window_resolution_m > 8192:
@@ -105,6 +113,7 @@ class MapServerNode(Node):
         self.diag.set("map_tiles", len(self.store.tile_ids))
         self.diag.set("map_dir", str(self.store.path))
         self._last_centre: tuple[float, float] | None = None
+        self._last_request_s = -math.inf  # monotonic s of the last /map/request
         self.create_subscription(PoseWithCovarianceStamped, "/radar_pose", self._on_pose, reliable_qos(5))
         self.create_subscription(PointStamped, "/map/request", self._on_request, reliable_qos(5))
         self._update_diag()
@@ -120,6 +129,8 @@ class MapServerNode(Node):
             self.diag.count("poses_rejected")
             self._log.warn("pose", f"/radar_pose rejected: {exc}")
             return
+        if time.monotonic() - self._last_request_s < self.cfg.request_hold_s:
+            return  # a client asked for a window on /map/request: that one stands for now
         self._centre(pose.x, pose.y, msg.header.stamp, "radar_pose")
 
     def _on_request(self, msg: PointStamped) -> None:
@@ -133,6 +144,7 @@ class MapServerNode(Node):
             self.diag.count("requests_rejected")
             self._log.warn("request", f"/map/request rejected: point ({x}, {y}) is not finite")
             return
+        self._last_request_s = time.monotonic()
         self._centre(x, y, msg.header.stamp, "map/request")
 
     # ------------------------------------------------------------------ serving

@@ -45,7 +45,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from geometry_msgs.msg import PoseWithCovarianceStamped
+from geometry_msgs.msg import PointStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import OccupancyGrid, Odometry
 from sensor_msgs.msg import CompressedImage, Image
 from std_srvs.srv import Trigger
@@ -61,6 +61,7 @@ from radar_lidar_loc.ros.common import (
     ThrottledLog,
     declare_config,
     latched_qos,
+    latest_sensor_qos,
     ns_to_stamp,
     pose_from_msg,
     pose_to_msg,
@@ -68,10 +69,10 @@ from radar_lidar_loc.ros.common import (
     run_node,
     scan_from_compressed_msg,
     scan_from_image_msg,
-    sensor_qos,
     stamp_to_ns,
 )
 from radar_lidar_loc.tracking.localizer import STATUS_LOST, Localizer, LocalizerConfig
+from radar_lidar_loc.tracking.map_requests import MapRequestConfig, MapRequester
 from radar_lidar_loc.tracking.occupancy_window import OccupancyGridMap
 
 
@@ -88,14 +89,20 @@ class TrackerNodeConfig:
     base_to_radar_yaw: float = 0.0
     publish_tf: bool = False
     global_pose_max_age_s: float = 2.0
-    global_pose_max_carry_s: float = 15.0
+    # An answer is carried by odometry as long as odometry covers the gap (a busy global localizer
+    # answers late); the odometry history is kept this long.
+    global_pose_max_carry_s: float = 60.0
     global_localizer_service: str = "/global_localizer/relocalize"
-    relocalize_min_interval_s: float = 2.0  # wall s between an answer and the next request
+    relocalize_min_interval_s: float = 1.0  # wall s between an answer and the next request
     odom_wait_s: float = 0.3
+    max_scan_age_s: float = 1.0  # a scan this far behind the newest odometry on arrival is dropped
+    map_request: MapRequestConfig = field(default_factory=MapRequestConfig)
 
     def __post_init__(self) -> None:
         if self.relocalize_min_interval_s < 0:
             raise BadInputError(f"parameter 'relocalize_min_interval_s' must be >= 0, got {self.relocalize_min_interval_s}")
+        if not self.max_scan_age_s > 0:
+            raise BadInputError(f"parameter 'max_scan_age_s' must be > 0, got {self.max_scan_age_s}")
         if self.odom_wait_s <= 0:
             raise BadInputError(f"parameter 'odom_wait_s' must be > 0, got {self.odom_wait_s}")
         if self.time_jump_threshold_s <= 0:
@@ -110,44 +117,65 @@ class TrackerNodeConfig:
 class TopicGlobalLocalizer:
     """The `Localizer`'s global localizer, fed by `/global_localization/pose` messages.
 
-    `localize` hands out the newest pose not used before, if it is no older than `max_age_s`
-    relative to the scan (the global localizer node answers a scan we also see), or `max_carry_s`
-    when odometry carries it. The pose is of base_link at the global pose's stamp;
-    `odom_at(stamp_ns) -> Pose2 | None` (odometry) carries it to the scan's stamp when both are
-    known.
+    `localize` hands out the newest pose not used before, carried to the scan's stamp: by
+    odometry (`odom_at(stamp_ns) -> Pose2 | None`) when it reaches both stamps, up to `max_carry_s`
+    apart, else only if the two stamps are within `max_age_s` (the global localizer node answers a
+    scan we also see). It answers None when it has nothing new (no answer yet, used already, too
+    old: `reason` says which): a used or stale answer is never checked again. With `covers(pose)
+    -> bool` (does the map source hold the map there?), an answer whose place the map does not
+    cover yet is kept unused and its carried pose left in `wanted`, so the map can be asked for.
     """
 
-    def __init__(self, max_age_s: float, odom_at=None, max_carry_s: float | None = None) -> None:
+    def __init__(self, max_age_s: float, odom_at=None, max_carry_s: float | None = None, covers=None) -> None:
         self.max_age_ns = int(max_age_s * 1e9)
         self.max_carry_ns = int((max_carry_s if max_carry_s is not None else max_age_s) * 1e9)
         self.latest: tuple[int, Pose2, np.ndarray] | None = None
         self.used_stamp: int | None = None
         self.scan_stamp_ns = 0
         self.odom_at = odom_at
+        self.covers = covers
+        self.wanted: Pose2 | None = None
+        self.reason = "no /global_localization/pose received yet"
 
     def offer(self, stamp_ns: int, pose: Pose2, cov: np.ndarray) -> None:
         self.latest = (stamp_ns, pose, cov)
 
+    @property
+    def has_new(self) -> bool:
+        return self.latest is not None and self.latest[0] != self.used_stamp
+
+    def carried(self, stamp_ns: int) -> Pose2 | None:
+        """The newest unused answer carried to `stamp_ns`, or None (nothing new, or too old)."""
+        if not self.has_new:
+            self.reason = ("no /global_localization/pose received yet" if self.latest is None
+                           else "the latest global pose was used already")
+            return None
+        stamp, pose, _ = self.latest
+        age = abs(stamp_ns - stamp)
+        if stamp != stamp_ns and self.odom_at is not None:
+            o_g, o_s = self.odom_at(stamp), self.odom_at(stamp_ns)
+            if o_g is not None and o_s is not None and age <= self.max_carry_ns:
+                return pose @ (o_g.inverse() @ o_s)
+        if age > self.max_age_ns:
+            self.reason = (f"the latest global pose is {age * 1e-9:.1f} s from the scan and odometry does not "
+                           "carry it that far")
+            return None
+        return pose
+
     def localize(self, scan: PolarScan, base_to_radar: Pose2 = Pose2()):
         from radar_lidar_loc.place_recognition.localizer import GlobalPose
 
-        if self.latest is None:
-            return GlobalPose(Pose2(), np.eye(3), math.inf, False, "no /global_localization/pose received yet")
-        stamp, pose, cov = self.latest
-        if stamp == self.used_stamp:
-            return GlobalPose(pose, cov, math.inf, False, "the latest global pose was used already")
-        age = abs(self.scan_stamp_ns - stamp)
-        carry = None
-        if self.odom_at is not None and stamp != self.scan_stamp_ns:
-            o_g, o_s = self.odom_at(stamp), self.odom_at(self.scan_stamp_ns)
-            if o_g is not None and o_s is not None:
-                carry = o_g.inverse() @ o_s
-        if age > (self.max_carry_ns if carry is not None else self.max_age_ns):
-            return GlobalPose(pose, cov, math.inf, False, f"the latest global pose is too old ({age * 1e-9:.1f} s)")
-        self.used_stamp = stamp
-        if carry is not None:
-            pose = pose @ carry
-        return GlobalPose(pose, cov, 0.0, True, "from /global_localization/pose")
+        pose = self.carried(self.scan_stamp_ns)
+        if pose is None:
+            return None
+        if self.covers is not None and not self.covers(pose):
+            self.wanted = pose
+            self.reason = f"waiting for the map around the global pose ({pose.x:.1f}, {pose.y:.1f})"
+            return None
+        self.wanted = None
+        self.used_stamp = self.latest[0]
+        self.reason = "from /global_localization/pose"
+        return GlobalPose(pose, self.latest[2], 0.0, True, self.reason)
 
 
 class TrackerNode:
@@ -162,20 +190,23 @@ class TrackerNode:
         self.log = ThrottledLog(self.node, 5.0)
         self.diag = DiagnosticsReporter(self.node, "radar input")
         for key in ("scans_received", "scans_rejected", "time_jumps", "initialposes_rejected", "odom_rejected",
-                    "maps_received", "maps_rejected", "scans_tracked"):
+                    "maps_received", "maps_rejected", "scans_tracked", "scans_skipped", "scans_stale",
+                    "scans_without_map", "map_requests"):
             self.diag.count(key, 0)
         self.diag.status(DiagnosticsReporter.WARN, "waiting for radar scans")
         self._last_stamp_ns: int | None = None
         self.base_to_radar = Pose2(self.cfg.base_to_radar_x, self.cfg.base_to_radar_y, self.cfg.base_to_radar_yaw)
-        self.global_source = TopicGlobalLocalizer(self.cfg.global_pose_max_age_s, self._odom_at,
-                                                  self.cfg.global_pose_max_carry_s)
         map_source = None
         if self.cfg.map_dir:
             from radar_lidar_loc.mapping.store import MapStore
 
-            map_source = MapStore(self.cfg.map_dir)
+            map_source = MapStore(self.cfg.map_dir, bad_tiles="unknown")
+        self.global_source = TopicGlobalLocalizer(self.cfg.global_pose_max_age_s, self._odom_at,
+                                                  self.cfg.global_pose_max_carry_s, covers=self._covers)
         self.localizer = Localizer(map_source, self.cfg.localizer, self.global_source, base_to_radar=self.base_to_radar)
         self.localizer.warm_up()
+        self.map_requester = MapRequester(self.cfg.map_request, self.localizer.map_radius_m())
+        self._bad_tiles_reported: set[str] = set()
         # Odometry history by time, not count: a global pose up to global_pose_max_carry_s old is
         # carried by it whatever the driver's rate.
         self._odom = OdometryHistory(int((self.cfg.global_pose_max_carry_s + 1.0) * 1e9) + ODOM_MAX_GAP_NS)
@@ -187,11 +218,16 @@ class TrackerNode:
         self._scans_since_reloc_call = 0
         self._reloc_answered: float | None = None  # monotonic s when the last request was seen answered
         self._last_status = ""
+        self._last_verification = ""
         self._tf = self._make_tf_broadcaster() if self.cfg.publish_tf else None
         self.pose_pub = self.node.create_publisher(PoseWithCovarianceStamped, "/radar_pose", reliable_qos(10))
         self.odom_pub = self.node.create_publisher(Odometry, "/radar_odom", reliable_qos(10))
-        self.node.create_subscription(Image, "/radar/polar", self._on_image, sensor_qos())
-        self.node.create_subscription(CompressedImage, "/radar/polar/compressed", self._on_compressed, sensor_qos())
+        self.map_request_pub = self.node.create_publisher(PointStamped, "/map/request", reliable_qos(5))
+        # Only the newest scan is kept: when tracking falls behind (a busy CPU), older scans are
+        # superseded instead of queued, and the filter predicts across the gap with odometry.
+        self.node.create_subscription(Image, "/radar/polar", self._on_image, latest_sensor_qos())
+        self.node.create_subscription(CompressedImage, "/radar/polar/compressed", self._on_compressed,
+                                      latest_sensor_qos())
         self.node.create_subscription(Odometry, "/odom", self._on_odom, ODOM_QOS)
         self.node.create_subscription(PoseWithCovarianceStamped, "/initialpose", self._on_initialpose, reliable_qos(5))
         self.node.create_subscription(PoseWithCovarianceStamped, "/global_localization/pose", self._on_global,
@@ -205,7 +241,8 @@ class TrackerNode:
         self.node.create_timer(0.05, self._on_wait_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.node.get_logger().info(
             f"tracker: method {self.cfg.localizer.method}, listening on /radar/polar (layout {self.cfg.radar.layout}); "
-            + ("map from " + self.cfg.map_dir if self.cfg.map_dir else "waiting for a map on /map/local")
+            + ("map from " + self.cfg.map_dir if self.cfg.map_dir else "map from the map server (/map/local, "
+               "asked for on /map/request)")
             + "; waiting for an initial pose (/initialpose or /global_localization/pose)")
 
     # ------------------------------------------------------------------ inputs
@@ -235,8 +272,21 @@ class TrackerNode:
             # Throttle per kind of problem (the message without its numbers), so each kind is logged.
             self.log.warn(re.sub(r"[-0-9.]+", "#", str(exc)), f"rejected radar message: {exc}")
             return
+        last = self._last_stamp_ns
         self._last_stamp_ns = stamp_ns
         self.diag.count("scans_received")
+        period_ns = 1e9 / self.params.rotation_hz
+        if last is not None and stamp_ns - last > 1.5 * period_ns:
+            # Superseded in the subscription's one-deep queue while a scan was being tracked.
+            self.diag.count("scans_skipped", int(round((stamp_ns - last) / period_ns)) - 1)
+        # Stale: odometry (same time base as the scans, whatever the clock) is already this far
+        # ahead of the scan, so the node is behind; the newer scans are what matter.
+        newest = self._odom.last_stamp
+        if newest is not None and newest - stamp_ns > self.cfg.max_scan_age_s * 1e9:
+            self.diag.count("scans_stale")
+            self.log.warn("stale", f"dropped a radar scan {(newest - stamp_ns) * 1e-9:.2f} s behind the odometry "
+                                   f"(max_scan_age_s {self.cfg.max_scan_age_s}): the node is behind")
+            return
         self.diag.set("decode_ms", (time.perf_counter() - t0) * 1e3)
         self.diag.set("last_scan_shape", f"{scan.shape[0]}x{scan.shape[1]}")
         self.on_scan(stamp_ns, scan, msg.header.stamp)
@@ -281,6 +331,7 @@ class TrackerNode:
             return
         self.node.get_logger().info(f"initial pose set from /initialpose: x {pose.x:.2f} y {pose.y:.2f} "
                                     f"yaw {math.degrees(pose.yaw):.1f} deg")
+        self._request_map(pose, None)
 
     def _on_global(self, msg: PoseWithCovarianceStamped) -> None:
         try:
@@ -290,10 +341,15 @@ class TrackerNode:
             return
         stamp_ns = stamp_to_ns(msg.header.stamp)
         self.global_source.offer(stamp_ns, pose, cov)
+        self.diag.count("global_poses_received")
         waiting = self._awaiting_pose
-        if waiting is not None and not self.localizer.initialized and waiting[0] == stamp_ns:
-            self._awaiting_pose = None
-            self._track(*waiting)  # the answer for the scan that is still waiting for a pose
+        if waiting is not None and not self.localizer.initialized:
+            carried = self.global_source.carried(waiting[0])
+            if carried is not None and not self._covers(carried):
+                self._request_map(carried, None)  # verified once the map around it has come
+            elif waiting[0] == stamp_ns:
+                self._awaiting_pose = None
+                self._track(*waiting)  # the answer for the scan that is still waiting for a pose
 
     def _on_map(self, msg: OccupancyGrid) -> None:
         if self.cfg.map_dir:
@@ -309,6 +365,13 @@ class TrackerNode:
             return
         self.diag.count("maps_received")
         self.localizer.set_map_source(grid)
+        self.diag.set("map_window", f"x [{grid.origin_x:.0f}, {grid.origin_x + grid.image.shape[1] * grid.resolution_m:.0f}]"
+                                    f" y [{grid.origin_y:.0f}, {grid.origin_y + grid.image.shape[0] * grid.resolution_m:.0f}]"
+                                    f" at {grid.resolution_m:g} m")
+        waiting = self._awaiting_pose
+        if waiting is not None and not self.localizer.initialized and self.global_source.has_new:
+            self._awaiting_pose = None
+            self._track(*waiting)  # the scan that waited for the map around its global pose
 
     def _on_relocalize(self, request, response):
         self.localizer.reset()
@@ -326,10 +389,6 @@ class TrackerNode:
     # ------------------------------------------------------------------ per scan
     def on_scan(self, stamp_ns: int, scan: PolarScan, stamp_msg) -> None:
         """A decoded scan: track it now, or once the odometry after its stamp has arrived."""
-        if self.localizer.map_store is None:
-            self.diag.status(DiagnosticsReporter.WARN, "waiting for a map on /map/local")
-            self.log.warn("wait-map", "tracker: scan received, still waiting for a map on /map/local")
-            return
         if self._pending is not None:
             self._flush_pending()  # a newer scan is here: the older one waits no longer
         if self._odom.due(stamp_ns):
@@ -348,20 +407,61 @@ class TrackerNode:
             return
         if res is None:
             self._awaiting_pose = (stamp_ns, scan, stamp_msg)
-            if self.global_source.latest is not None:
-                self._ask_global_localizer()  # a global pose came but could not be used: ask for a new one
-            self.diag.status(DiagnosticsReporter.WARN, "waiting for an initial pose (/initialpose or global localization)")
-            self.log.warn("wait-pose", "tracker: waiting for an initial pose (/initialpose or /global_localization/pose)")
+            wanted = self.global_source.wanted
+            if wanted is not None and self.global_source.has_new:
+                self._request_map(wanted, None)
+                text = (f"waiting for the map around the global pose ({wanted.x:.1f}, {wanted.y:.1f}) on /map/local "
+                        f"(asked {self.map_requester.requests} times on /map/request)")
+            else:
+                if self.global_source.latest is not None:
+                    self._ask_global_localizer()  # a global pose came but could not be used: ask for a new one
+                text = ("waiting for an initial pose (/initialpose or /global_localization/pose): "
+                        + (self.localizer.last_verification or self.global_source.reason))
+            self.diag.status(DiagnosticsReporter.WARN, text[:300])
+            self.log.warn("wait-pose", f"tracker: {text[:300]}")
             return
         self._awaiting_pose = None
         self.diag.count("scans_tracked")
+        if res.map_missing:
+            self.diag.count("scans_without_map")
         if res.status == STATUS_LOST:
             self._ask_global_localizer()
+        if self.global_source.wanted is not None and self.global_source.has_new:
+            self._request_map(self.global_source.wanted, None)  # a relocalization answer waits for its map
+        else:
+            self._request_map(res.pose, res.velocity)
         self.pose_pub.publish(pose_to_msg(res.pose, res.covariance, stamp_msg, "map"))
         self.odom_pub.publish(self._odometry_msg(res, stamp_msg))
         if self._tf is not None and odom is not None:
             self._publish_tf(res.pose @ odom.inverse(), stamp_msg)
         self._report(res)
+
+    def _covers(self, base: Pose2) -> bool:
+        """Whether the current map source holds what a match at base pose `base` reads."""
+        return self.localizer.covers(base)
+
+    def _request_map(self, base: Pose2, velocity) -> None:
+        """Publish /map/request when the map source does not hold the map around `base` (with the
+        look-ahead along `velocity`); repeated every map_request.retry_s while unanswered."""
+        if self.cfg.map_dir:
+            return  # a map store of our own holds everything
+        now = time.monotonic()
+        centre = self.map_requester.request(now, self.localizer.map_store, base, velocity)
+        waiting = self.map_requester.waiting_s(now)
+        self.diag.set("map_wait_s", round(waiting, 2))
+        if centre is None:
+            return
+        msg = PointStamped()
+        msg.header.frame_id = "map"
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.point.x, msg.point.y = float(centre[0]), float(centre[1])
+        self.map_request_pub.publish(msg)
+        self.diag.count("map_requests")
+        self.diag.set("last_map_request", f"({centre[0]:.1f}, {centre[1]:.1f})")
+        if waiting > 0:
+            self.log.warn("map-wait", f"tracker: no map around ({base.x:.1f}, {base.y:.1f}) yet; asked the map server "
+                                      f"on /map/request ({self.map_requester.requests} requests, waiting "
+                                      f"{waiting:.1f} s): is map_server running with the right map_dir?")
 
     def _ask_global_localizer(self) -> None:
         """While lost (or without a usable initial pose): ask the global localizer node for a pose
@@ -417,6 +517,14 @@ class TrackerNode:
 
     def _report(self, res) -> None:
         d = self.diag
+        # One line per scan at debug level (`--ros-args --log-level tracker:=debug`).
+        self.node.get_logger().debug(
+            f"scan {res.stamp_ns}: {res.status}, match confidence "
+            f"{res.match.confidence if res.match is not None else float('nan'):.3f}, update "
+            f"{'accepted' if res.update is not None and res.update.accepted else 'none'}, failed in a row "
+            f"{res.failures_in_row}, map {'missing' if res.map_missing else 'ok'}, position std "
+            f"{math.sqrt(max(res.covariance[0, 0], res.covariance[1, 1])):.2f} m, {res.runtime_ms:.0f} ms")
+        d.set("scan_stamp_ns", res.stamp_ns)  # the scan this status is about
         d.set("latency_ms", round(res.runtime_ms, 2))
         d.set("lost_scans", res.lost_scans)
         d.set("relocalizations", res.relocalizations)
@@ -437,17 +545,24 @@ class TrackerNode:
         d.set("ellipse_minor_m", round(float(math.sqrt(max(evals[0], 0.0))), 4))
         d.set("ellipse_angle_deg", round(math.degrees(math.atan2(evecs[1, 1], evecs[0, 1])), 2))
         d.set("yaw_std_deg", round(math.degrees(math.sqrt(res.covariance[2, 2])), 4))
+        d.set("position_std_m", round(float(math.sqrt(max(res.covariance[0, 0], res.covariance[1, 1]))), 3))
         if res.status == STATUS_LOST:
-            d.status(DiagnosticsReporter.WARN, "lost: waiting for global localization to relocalize")
+            d.status(DiagnosticsReporter.WARN, "lost: dead reckoning, waiting for global localization to relocalize")
+        elif res.map_missing:
+            d.status(DiagnosticsReporter.WARN, "dead reckoning: no map around the vehicle yet (waiting for /map/local)")
         else:
             d.status(DiagnosticsReporter.OK, "tracking")
         # State changes in the log (the diagnostics carry the details).
         p = res.pose
         where = f"x {p.x:.1f} y {p.y:.1f} yaw {math.degrees(p.yaw):.1f} deg"
+        verification = self.localizer.last_verification
         if res.relocalized:
             self.node.get_logger().info(f"tracker: (re)initialised from global localization at {where}; "
-                                        f"{self.localizer.last_verification[:300]}")
-        elif res.status != self._last_status:
+                                        f"{verification[:300]}")
+        elif res.status == STATUS_LOST and verification and verification != self._last_verification:
+            self.node.get_logger().info(f"tracker: relocalization attempt at scan {res.stamp_ns}: {verification[:300]}")
+        self._last_verification = verification
+        if not res.relocalized and res.status != self._last_status:
             if res.status == STATUS_LOST:
                 self.node.get_logger().warning(f"tracker: track lost at {where}: {res.loss_reason}")
             elif self._last_status == STATUS_LOST:

@@ -107,6 +107,89 @@ def query_route(world: World, route: list[int], rng: np.random.Generator, detour
     return out
 
 
+def _street_graph(world: World):
+    """Symmetric CSR of street lengths (m) between intersections; parallel streets: the shortest."""
+    roads = world.roads
+    n = len(roads.nodes)
+    best: dict[tuple[int, int], float] = {}
+    for (a, b), length in zip(roads.edges, roads.lengths_m, strict=True):
+        for key in ((int(a), int(b)), (int(b), int(a))):
+            best[key] = min(best.get(key, np.inf), float(length))
+    rows, cols = zip(*best.keys()) if best else ((), ())
+    return coo_matrix((list(best.values()), (rows, cols)), shape=(n, n)).tocsr()
+
+
+def _shortest_path(graph, a: int, b: int) -> list[int]:
+    """Intersections from `a` to `b` (both included) along the shortest streets; [a] if a == b."""
+    _, pred = dijkstra(graph, indices=a, return_predecessors=True)
+    path = [b]
+    while path[-1] != a and pred[path[-1]] >= 0:
+        path.append(int(pred[path[-1]]))
+    if path[-1] != a:
+        raise ValueError(f"intersections {a} and {b} are not connected")
+    return path[::-1]
+
+
+def covering_route(world: World, rng: np.random.Generator, coverage: float = 1.0,
+                   max_length_m: float = np.inf) -> list[int]:
+    """A closed node sequence (first == last) that drives at least `coverage` (0..1] of the town's
+    street length, as a mapping drive that covers the town does.
+
+    At each intersection it takes a random street not yet driven; where none is left it drives the
+    shortest way to the nearest intersection that still has one. The walk stops when the coverage
+    is reached or it is `max_length_m` long (a small map for tests); the shortest way back to the
+    start comes on top, so the sequence is a loop that can be driven again and again.
+    """
+    roads = world.roads
+    n = len(roads.nodes)
+    lengths = roads.lengths_m
+    graph = _street_graph(world)
+    nbrs = [roads.neighbours(k) for k in range(n)]
+    start = node = int(rng.integers(n))
+    route, used = [start], set()
+    covered = walked = 0.0
+    target = float(coverage) * float(lengths.sum())
+    while covered < target - 1e-6 and walked < max_length_m:
+        fresh = [(e, o) for e, o in nbrs[node] if e not in used]
+        if fresh:
+            e, o = fresh[int(rng.integers(len(fresh)))]
+            used.add(e)
+            covered += lengths[e]
+            walked += lengths[e]
+            route.append(o)
+            node = o
+            continue
+        dist = dijkstra(graph, indices=node)
+        todo = [k for k in range(n) if np.isfinite(dist[k]) and any(e not in used for e, _ in nbrs[k])]
+        if not todo:
+            break  # every street reachable from here is driven
+        goal = min(todo, key=lambda k: dist[k])
+        # Nodes on the way are nearer than the goal, so they have no street left: nothing new is driven.
+        route += _shortest_path(graph, node, goal)[1:]
+        walked += float(dist[goal])
+        node = goal
+    if node != start:
+        route += _shortest_path(graph, node, start)[1:]
+    return route
+
+
+def loop_route(tour: list[int], length_m: float, rng: np.random.Generator, world: World) -> list[int]:
+    """Another day's drive round a closed `tour` (first == last): from a random intersection of it,
+    either way round, looped as often as needed to be at least `length_m` long."""
+    if len(tour) < 3 or tour[0] != tour[-1]:
+        raise ValueError("loop_route needs a closed tour of at least two streets (first node == last node)")
+    graph = _street_graph(world)
+    cycle = tour[:-1]
+    k = int(rng.integers(len(cycle)))
+    cycle = cycle[k:] + cycle[:k]
+    if rng.uniform() < 0.5:
+        cycle = [cycle[0]] + cycle[1:][::-1]
+    one = cycle + [cycle[0]]
+    loop_m = float(sum(graph[a, b] for a, b in zip(one[:-1], one[1:], strict=True)))
+    laps = max(1, int(math.ceil(length_m / max(loop_m, 1e-6))))
+    return cycle * laps + [cycle[0]]
+
+
 def route_polyline(world: World, nodes: list[int]) -> np.ndarray:
     """(P, 2) driving line of a node sequence, in the right lane, corners rounded (~0.5 m spacing)."""
     roads = world.roads

@@ -12,7 +12,7 @@ import os
 import shutil
 import tempfile
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +23,7 @@ from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.sim.cars import Boxes, Traffic, parked_cars
 from radar_lidar_loc.sim.drives import (
     OdometryModel,
+    Trajectory,
     drive_rngs,
     map_route,
     offset_line,
@@ -57,10 +58,31 @@ def session_info(gen: SampleGenerator, world_name: str, seed: int, day: int, rol
                        lidar=lidar, provenance=prov)
 
 
-def write_drive(gen: SampleGenerator, path: Path, nodes: list[int], day: int, seed: int, epoch_ns: int,
-                storage: str, info: SessionInfo, max_length_m: float, progress: Callable[[float], None] | None = None) -> dict:
-    """Simulate one drive along route `nodes` on `day` and write its session bag to `path`."""
-    world = gen.world
+@dataclass
+class DrivePlan:
+    """One simulated drive before any sensor is rendered: what a day's drive along a route is.
+
+    trajectory: true base_link motion in `map` (times in s from the drive's start); odometry:
+    `simulate_odometry`'s (t (M,) s, poses (M, 3) base_link in `odom`, twists (M, 3), pose covs
+    (M, 3, 3), twist covs (M, 3, 3)); parked / traffic: the day's cars; sensor_rng: the sensor
+    noise stream of the drive (radar and lidar draw from it in time order).
+    """
+
+    trajectory: Trajectory
+    odometry: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    parked: Boxes
+    traffic: Traffic
+    sensor_rng: np.random.Generator
+
+    def cars_near(self, pose: Pose2, t_s: float, radius_m: float = 170.0) -> Boxes:
+        """Parked and moving cars within `radius_m` of `pose` (map frame) at `t_s` (s)."""
+        return Boxes.concat([self.parked.near(pose.x, pose.y, radius_m),
+                             self.traffic.at(t_s).near(pose.x, pose.y, radius_m)])
+
+
+def plan_drive(world: World, nodes: list[int], day: int, seed: int, max_length_m: float) -> DrivePlan:
+    """The drive along route `nodes` on `day` (lane, speed profile, stops, odometry errors and cars
+    of that day), cut at `max_length_m`. Deterministic in (world, seed, day, nodes)."""
     rng = drive_rngs(world, seed, day)
     line = route_polyline(world, nodes)
     # Lane offset of the day: a constant part plus a slow wander within the lane (m).
@@ -71,7 +93,16 @@ def write_drive(gen: SampleGenerator, path: Path, nodes: list[int], day: int, se
     parked = parked_cars(world, day)
     traffic = Traffic(world, day)
     sensor_rng = np.random.default_rng([seed, day, 99])
-    t_odom, o_poses, o_twists, o_covs, o_tcovs = simulate_odometry(traj, rng, OdometryModel(), ODOM_RATE_HZ)
+    odometry = simulate_odometry(traj, rng, OdometryModel(), ODOM_RATE_HZ)
+    return DrivePlan(traj, odometry, parked, traffic, sensor_rng)
+
+
+def write_drive(gen: SampleGenerator, path: Path, nodes: list[int], day: int, seed: int, epoch_ns: int,
+                storage: str, info: SessionInfo, max_length_m: float, progress: Callable[[float], None] | None = None) -> dict:
+    """Simulate one drive along route `nodes` on `day` and write its session bag to `path`."""
+    plan = plan_drive(gen.world, nodes, day, seed, max_length_m)
+    traj, sensor_rng = plan.trajectory, plan.sensor_rng
+    t_odom, o_poses, o_twists, o_covs, o_tcovs = plan.odometry
     period = 1.0 / gen.radar_params.rotation_hz
     t_radar = np.arange(period, traj.duration_s - period, period)
     t_lidar = np.arange(0.5 / LIDAR_RECORD_HZ, traj.duration_s, 1.0 / LIDAR_RECORD_HZ)
@@ -88,7 +119,7 @@ def write_drive(gen: SampleGenerator, path: Path, nodes: list[int], day: int, se
         for n, (t, kind) in enumerate(events):
             pose_a, tw = traj.at(np.array([t]))
             pose = Pose2.from_array(pose_a[0])
-            boxes = Boxes.concat([parked.near(pose.x, pose.y, 170.0), traffic.at(t).near(pose.x, pose.y, 170.0)])
+            boxes = plan.cars_near(pose, t)
             if kind == 0:
                 stamp_us = (epoch_ns + int(round(t * 1e9))) // 1000
                 scan = gen.radar_scan(pose, (float(tw[0, 0]), 0.0, float(tw[0, 2])), stamp_us=stamp_us, cars=boxes,

@@ -107,6 +107,8 @@ class LocalizerConfig:
       dead-reckoned pose needs this many agreeing verified answers in a row; a relocalization is
       undone when the following matches are weak (see module docstring).
     initial_std_m, initial_std_deg: covariance given to a pose from /initialpose without one.
+    failure_doubt_m, failure_doubt_deg: per failed match in a row, the published covariance gets
+      this standard deviation's square added on x, y (m) and yaw (deg) on top of the filter's.
     map_supersample, map_threshold: map windows are fetched at resolution / map_supersample and
       max-pooled, then cells above map_threshold become 1: the binary "any map cell under the
       pixel" occupancy the net was trained on (the simulator's map windows), from a map store's
@@ -120,11 +122,10 @@ class LocalizerConfig:
     min_confidence: float = 0.1
     lost_after_failures: int = 3
     lost_position_std_m: float = 5.0
-    # Measured on the simulated evaluation drives (seeds 1000-1002): a weak-match rule and a tight
-    # NIS bound declared false losses on look-alike streets (urban 29.6 m, riverside 33 m RMSE after
-    # wrong relocalizations), so by default only gated/edge/low-confidence failures and covariance
-    # growth declare a loss. A kidnap is still caught within a few scans (test_localizer).
-    weak_ratio: float = 0.0
+    # After a kidnap the matcher still finds a plausible offset at the wrong place, with a flatter
+    # posterior (0.25-0.5 x the baseline) that the gate lets through for tens of scans; a right
+    # place stays above ~0.6 x (docs/tracking.md, "Loss of track").
+    weak_ratio: float = 0.5
     baseline_scans: int = 30
     nis_window: int = 5
     nis_probability: float = 0.9999999
@@ -161,6 +162,11 @@ class LocalizerConfig:
     reloc_agree_deg: float = 5.0
     initial_std_m: float = 1.0
     initial_std_deg: float = 2.0
+    # A failed match is evidence against the prediction: the published covariance (not the
+    # filter's) grows by these variances per failed match in a row, so a pose the matcher no
+    # longer confirms is never published as confident.
+    failure_doubt_m: float = 1.5
+    failure_doubt_deg: float = 2.0
     map_supersample: int = 2
     map_threshold: float = 0.2
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
@@ -194,6 +200,8 @@ class LocalizerConfig:
                self.reloc_confirmations) < 1:
             raise BadInputError("parameters 'baseline_scans', 'nis_window', 'recover_after', 'verify_candidates', "
                                 "'reloc_confirmations' must be >= 1")
+        if self.failure_doubt_m < 0 or self.failure_doubt_deg < 0:
+            raise BadInputError("parameters 'failure_doubt_m' and 'failure_doubt_deg' must be >= 0")
         if self.reloc_spacing_m < 0 or self.probation_scans < 0:
             raise BadInputError("parameters 'reloc_spacing_m' and 'probation_scans' must be >= 0")
         if not 0.5 < self.reloc_gate_probability < 1.0 or self.reloc_agree_m <= 0 or self.reloc_agree_deg <= 0:
@@ -207,7 +215,8 @@ class LocalizerConfig:
 class TrackResult:
     """What the localizer made of one scan.
 
-    pose: base_link in map; covariance (3, 3) over (x m, y m, yaw rad); status: "tracking" or
+    pose: base_link in map; covariance (3, 3) over (x m, y m, yaw rad): the filter's, widened
+    while matches fail (`LocalizerConfig.failure_doubt_m`); status: "tracking" or
     "lost"; velocity: (vx m/s, vy m/s, wz rad/s) of base_link in its own frame; match/update: the
     matcher's and the gate's outcome (None when not run); relocalized: this scan re-initialised
     the filter from global localization; runtime_ms: wall time of `process` for this scan.
@@ -227,6 +236,7 @@ class TrackResult:
     runtime_ms: float
     loss_reason: str = ""  # why the track is (or was just declared) lost; "" while tracking
     confidence_baseline: float = float("nan")  # running median confidence of good matches
+    map_missing: bool = False  # the map source does not cover the scan's surroundings: not matched
 
 
 def _rot3(yaw: float) -> np.ndarray:
@@ -273,7 +283,8 @@ class Localizer:
     map_store: anything with `.window(x, y, yaw, size_px, resolution_m) -> (W, W) float32`
       (a `MapStore`, or the tracker node's window on `/map/local`); may be None until a map arrives
       (`set_map_source`).
-    global_localizer: anything with `.localize(scan, base_to_radar) -> GlobalPose`, or None.
+    global_localizer: anything with `.localize(scan, base_to_radar) -> GlobalPose | None` (None: no new
+      answer), or None.
     base_to_radar: the radar's mounting pose on base_link.
     """
 
@@ -383,7 +394,8 @@ class Localizer:
         self._last_stamp_ns = stamp_ns
 
         match = update = None
-        if self.matcher is not None and self.map_store is not None and not relocalized:
+        map_missing = self.matcher is not None and not relocalized and not self.covers(self.ekf.pose)
+        if self.matcher is not None and not map_missing and not relocalized:
             match, update = self._match_and_update(scan)
             ok = update is not None and update.accepted
             self._failures = 0 if ok else self._failures + 1
@@ -413,10 +425,31 @@ class Localizer:
             # Constant-velocity model: velocity from the filtered track, lightly smoothed.
             step = prev_pose.inverse() @ self.ekf.pose
             self._velocity = 0.5 * self._velocity + 0.5 * np.array([step.x, step.y, step.yaw]) / dt
-        return TrackResult(stamp_ns, self.ekf.pose, self.ekf.covariance, STATUS_LOST if self._lost else STATUS_TRACKING,
+        return TrackResult(stamp_ns, self.ekf.pose, self.published_covariance(),
+                           STATUS_LOST if self._lost else STATUS_TRACKING,
                            tuple(float(v) for v in self._velocity), match, update, relocalized, self._failures,
                            self.lost_scans, self.relocalizations, (time.perf_counter() - t0) * 1000.0,
-                           self._loss_reason, self.confidence_baseline)
+                           self._loss_reason, self.confidence_baseline, map_missing)
+
+    def published_covariance(self) -> np.ndarray:
+        """The filter's covariance widened by `failure_doubt_*` per failed match in a row (3x3)."""
+        k = self._failures
+        return self.ekf.covariance + np.diag([k * self.cfg.failure_doubt_m ** 2, k * self.cfg.failure_doubt_m ** 2,
+                                              k * math.radians(self.cfg.failure_doubt_deg) ** 2])
+
+    def map_radius_m(self) -> float:
+        """Radius (m) around the radar that a match reads from the map: the scored disc plus the search."""
+        c = self.cfg.matcher
+        return (c.disc_radius_px + c.search_px) * c.resolution_m
+
+    def covers(self, base: Pose2) -> bool:
+        """Whether the map source holds the map a match at base pose `base` needs (a map store always
+        does; a window received from the map server only around its centre)."""
+        if self.map_store is None:
+            return False
+        covers = getattr(self.map_store, "covers", None)
+        radar = base @ self.base_to_radar
+        return covers is None or bool(covers(radar.x, radar.y, self.map_radius_m()))
 
     @property
     def confidence_baseline(self) -> float:
@@ -451,6 +484,8 @@ class Localizer:
         if self.global_localizer is None:
             return False
         gp = self.global_localizer.localize(scan, self.base_to_radar)
+        if gp is None:  # the source has no new answer (e.g. a topic's answer was used already)
+            return False
         if self.matcher is None or self.map_store is None:  # nothing to verify with: trust a confident answer
             if not gp.confident:
                 return False
@@ -528,6 +563,9 @@ class Localizer:
         notes = []
         bev = self._bev(scan, self.cfg.matcher.radar_px, velocity)  # one scan: one BEV for every place
         for hyp in self._hypotheses(gp):
+            if not self.covers(hyp):
+                notes.append(f"({hyp.x:.1f}, {hyp.y:.1f}): no map there yet")
+                continue
             match, pose, cov = self._match_at(scan, hyp, refine=True, bev=bev)
             notes.append(f"({hyp.x:.1f}, {hyp.y:.1f}): confidence {match.confidence:.2f}"
                          + (" at edge" if match.at_edge else ""))

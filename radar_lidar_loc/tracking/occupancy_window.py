@@ -47,6 +47,14 @@ class OccupancyGridMap:
             raise BadInputError(f"occupancy grid origin is rotated by {math.degrees(yaw):.2f} deg: only axis-aligned grids")
         return OccupancyGridMap(data.reshape(height, width), origin_x, origin_y, resolution)
 
+    def covers(self, x: float, y: float, radius_m: float) -> bool:
+        """Whether the grid holds the square of half-width `radius_m` around (x, y) (map frame, m):
+        beyond the grid nothing is known, so a match there would read no map."""
+        h, w = self.image.shape
+        g = self.resolution_m
+        return (x - radius_m >= self.origin_x and x + radius_m <= self.origin_x + w * g
+                and y - radius_m >= self.origin_y and y + radius_m <= self.origin_y + h * g)
+
     def window(self, x: float, y: float, yaw: float, size_px: int, resolution_m: float) -> np.ndarray:
         """(W, W) float32 BEV around the pose (map frame), row 0 = forward, column 0 = left."""
         if size_px <= 0 or not resolution_m > 0:
