@@ -19,7 +19,7 @@ tracker:
     global_pose_max_carry_s: 60.0 # ... unless odometry carries it to the scan: then up to this
     global_localizer_service: /global_localizer/relocalize   # called while lost
     relocalize_min_interval_s: 1.0   # wall s between an answer and the next request (each costs a verification)
-    odom_wait_s: 0.3              # wall s a scan waits for the /odom message after its stamp (then extrapolates)
+    odom_wait_s: 1.0              # wall s a scan waits for the /odom message after its stamp (then extrapolates)
     max_scan_age_s: 1.0           # a scan this far behind the newest /odom on arrival is dropped: the node is behind
     map_request.margin_m: 30.0    # ask for a new /map/local when the map a match reads + this is not in the window
     map_request.lookahead_s: 3.0  # centre the request this far ahead along the velocity (s)
@@ -37,7 +37,7 @@ tracker:
     localizer.failure_doubt_deg: 2.0
     localizer.relocalize_every: 2           # while lost: scans between global-localization attempts
     localizer.verify_candidates: 15         # global hypotheses checked with the matcher (one per /global_localization/pose)
-    localizer.verify_ratio: 0.7             # a verified place needs confidence >= this x the running baseline
+    localizer.verify_ratio: 0.7             # a verified place needs confidence >= 0.5, or this x the running baseline if lower
     localizer.reloc_confirmations: 2        # while lost: agreeing answers needed for a place outside the dead-reckoning gate
     localizer.reloc_spacing_m: 4.0          #   taken at least this far apart
     localizer.probation_scans: 8            # after a relocalization: matches whose median confidence must hold up

@@ -77,3 +77,15 @@ def processes():
     procs = Processes()
     yield procs
     procs.stop_all()
+
+
+@pytest.fixture(scope="session")
+def live_drive(tmp_path_factory) -> tuple[Path, Path]:
+    """(query session, map store) of a short simulated urban town drive, made once per test run for
+    the live tests (evaluation seed: never trained on)."""
+    root = tmp_path_factory.mktemp("live_drive")
+    res = run_rll("simulate", "--world", "urban", "--seed", "1002", "--length-m", "320", "--out", str(root / "sim"))
+    assert res.returncode == 0, res.stderr[-3000:]
+    res = run_rll("build-map", str(root / "sim" / "map_session"), "--out", str(root / "map"))
+    assert res.returncode == 0, res.stderr[-3000:]
+    return root / "sim" / "query_session", root / "map"

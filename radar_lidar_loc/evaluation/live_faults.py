@@ -57,6 +57,7 @@ class LiveRunConfig:
     map_server_down_s: float = 10.0
     rss_period_s: float = 5.0
     node_args: list[str] = field(default_factory=list)
+    domain_id: int | None = None  # ROS_DOMAIN_ID of the run (None: the caller's, else a random one)
 
 
 def rss_mb(pid: int) -> float | None:
@@ -89,7 +90,7 @@ def run_live(session: Path, map_dir: Path, out_dir: Path, cfg: LiveRunConfig) ->
     replay_json = out_dir / "replay.json"
     rss: dict[str, list[tuple[float, float]]] = {n: [] for n in NODES}
     events: list[str] = []
-    with ProcessGroup(out_dir / "logs", ros_environment()) as group:
+    with ProcessGroup(out_dir / "logs", ros_environment(cfg.domain_id)) as group:
         for n in NODES:
             group.start_module(n, modules[n], args[n])
         for n in NODES:
@@ -243,6 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kidnap", type=float, nargs=2, metavar=("AT_S", "SKIP_S"))
     ap.add_argument("--cpu-hogs", type=int, default=0)
     ap.add_argument("--kill-map-server-at", type=float, help="wall s after the replay starts")
+    ap.add_argument("--map-server-down", type=float, default=10.0, help="wall s until map_server is started again")
     args = ap.parse_args(argv)
     session, map_dir = args.session, args.map
     if session is None or map_dir is None:
@@ -256,7 +258,8 @@ def main(argv: list[str] | None = None) -> int:
 
         loops = max(1, math.ceil(args.minutes * 60.0 * args.rate / max(info_duration_s(session), 1.0)))
     cfg = LiveRunConfig(rate=args.rate, loops=loops, kidnap=tuple(args.kidnap) if args.kidnap else None,
-                        cpu_hogs=args.cpu_hogs, kill_map_server_at_s=args.kill_map_server_at)
+                        cpu_hogs=args.cpu_hogs, kill_map_server_at_s=args.kill_map_server_at,
+                        map_server_down_s=args.map_server_down)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = args.out / stamp
     print(f"[live_faults] {loops} loop(s) of {session} at {args.rate}x, {args.cpu_hogs} CPU hog(s); outputs in {out}",

@@ -39,6 +39,7 @@ localizer cleanly (it waits for a new initial pose). Honours `use_sim_time` (rcl
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import time
@@ -94,7 +95,8 @@ class TrackerNodeConfig:
     global_pose_max_carry_s: float = 60.0
     global_localizer_service: str = "/global_localizer/relocalize"
     relocalize_min_interval_s: float = 1.0  # wall s between an answer and the next request
-    odom_wait_s: float = 0.3
+    # Long enough for odometry delayed by a busy CPU: extrapolating it into a turn costs degrees.
+    odom_wait_s: float = 1.0
     max_scan_age_s: float = 1.0  # a scan this far behind the newest odometry on arrival is dropped
     map_request: MapRequestConfig = field(default_factory=MapRequestConfig)
 
@@ -203,7 +205,10 @@ class TrackerNode:
             map_source = MapStore(self.cfg.map_dir, bad_tiles="unknown")
         self.global_source = TopicGlobalLocalizer(self.cfg.global_pose_max_age_s, self._odom_at,
                                                   self.cfg.global_pose_max_carry_s, covers=self._covers)
-        self.localizer = Localizer(map_source, self.cfg.localizer, self.global_source, base_to_radar=self.base_to_radar)
+        # The topic's answers are looked at on every scan (free when there is none); new ones are
+        # asked for every `localizer.relocalize_every` scans (`_ask_global_localizer`).
+        loc_cfg = dataclasses.replace(self.cfg.localizer, relocalize_every=1)
+        self.localizer = Localizer(map_source, loc_cfg, self.global_source, base_to_radar=self.base_to_radar)
         self.localizer.warm_up()
         self.map_requester = MapRequester(self.cfg.map_request, self.localizer.map_radius_m())
         self._bad_tiles_reported: set[str] = set()
@@ -475,7 +480,9 @@ class TrackerNode:
             self._reloc_answered = now  # first seen done now
         # Each request costs the global localizer a verification (0.5-5 s of CPU on 2 cores): back
         # to back they starve this node on a small machine, so it gets a rest after each answer.
-        if self._reloc_answered is not None and now - self._reloc_answered < self.cfg.relocalize_min_interval_s:
+        # An answer waiting for an agreeing one is the exception: the next answer is what ends the loss.
+        if (self._reloc_answered is not None and now - self._reloc_answered < self.cfg.relocalize_min_interval_s
+                and not self.localizer.awaiting_confirmation):
             return
         if not self._gl_client.service_is_ready():
             self.log.warn("reloc-service", f"lost, and {self.cfg.global_localizer_service} is not available: "

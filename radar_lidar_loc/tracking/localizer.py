@@ -26,27 +26,27 @@ Per scan (`process`):
    top candidates (`GlobalPose.candidates`, up to `verify_candidates` places) are each verified
    with the tracking matcher (map window at the candidate, match the scan, once more from the
    matched pose if the first landed at the search edge). A candidate passes with a match not at
-   the edge, confidence >= `verify_ratio` x baseline (or `verify_min_confidence` before there is
-   a baseline). The best passing candidate re-initialises the filter at the *matched* pose with
-   the match covariance, unless another candidate more than `verify_separation_m` away (passing or
-   not) comes within `verify_ambiguity_ratio` of its confidence (the answer is ambiguous). Among
-   such equally confident places, the one whose strongest radar returns lie on the map best out to
+   the edge and confidence at the verification bar: `verify_min_confidence` (the global
+   localizer's own), or `verify_ratio` x baseline where that is lower. The best passing
+   candidate re-initialises the filter at the *matched* pose with the match covariance, unless
+   another candidate more than `verify_separation_m` away (passing or not) comes within
+   `verify_ambiguity_ratio` of its confidence (the answer is ambiguous). Among such equally
+   confident places, the one whose strongest radar returns lie on the map best out to
    `agreement_radius_m` (`tracking.map_agreement`, beyond the matcher's disc) is the answer when
    every other one reaches less than `verify_agreement_ratio` of its agreement and it clears the
    confidence bar itself; a confident but wrong global pose is thus refused. The initial pose from
    global localization goes through the same verification (`verify_hypotheses`, which the
    global_localizer node and `rll eval place-recognition` also use). While lost the filter still
-   holds the dead-reckoned pose: a verified place inside its uncertainty (chi-square gate at
-   `reloc_gate_probability` on x, y) is taken at once; one outside it (a kidnap, or a look-alike
-   place while the vehicle drives where the map has nothing) only after `reloc_confirmations`
-   verified answers in a row, taken at least `reloc_spacing_m` of travel apart, agree with each
-   other once carried forward by the filter's motion (within `reloc_agree_m`, `reloc_agree_deg`). After a relocalization the
-   next `probation_scans` matches must keep a median confidence of `verify_ratio` x the baseline
-   of before, else the track is declared lost again. On a simulated campus drive through 1.5 min
-   of unmapped streets, single answers jumped the track 200-500 m to look-alike places 16 times,
-   and one wrong place was then tracked at confidence 0.2-0.35 (baseline 0.75) for 60 scans.
-   While lost, only matches of at least `verify_ratio` x the baseline update the filter, and
-   `recover_after` of them in a row end the loss (the track recovered by itself).
+   holds the dead-reckoned pose: a verified place inside its uncertainty (the published one, with
+   the failed matches' doubt; chi-square gate at `reloc_gate_probability` on x, y) is taken at
+   once; one outside it (a kidnap, or a look-alike place while the vehicle drives where the map
+   has nothing) only after `reloc_confirmations` verified answers in a row, taken at least
+   `reloc_spacing_m` of travel apart, agree with each other once carried forward by the filter's
+   motion (within `reloc_agree_m`, `reloc_agree_deg`). After a relocalization the next
+   `probation_scans` matches must keep a median confidence at the verification bar of before,
+   else the track is declared lost again (single answers off the map once jumped the track to
+   look-alike places; docs/tracking.md). While lost, only matches at the verification bar update
+   the filter, and `recover_after` of them in a row end the loss (the track recovered by itself).
 """
 
 from __future__ import annotations
@@ -349,6 +349,11 @@ class Localizer:
     def lost(self) -> bool:
         return self._lost
 
+    @property
+    def awaiting_confirmation(self) -> bool:
+        """While lost: a verified place outside the track's gate waits for an agreeing answer."""
+        return self._pending_reloc is not None
+
     def set_initial_pose(self, pose: Pose2, cov3: np.ndarray | None = None) -> None:
         """Start tracking at `pose` (base_link in map) with `cov3` (3x3; None = the configured one).
 
@@ -506,12 +511,12 @@ class Localizer:
         if was_initialized:
             self.relocalizations += 1
             if self.cfg.probation_scans and not math.isnan(base):
-                self._probation = (self.cfg.verify_ratio * base, [])
+                self._probation = (self._verify_bar(base), [])
         return True
 
     def _confirmed(self, pose: Pose2) -> bool:
         """While lost: may the track jump to the verified `pose`? (module docstring, step 6)"""
-        p = self.ekf.covariance[:2, :2]
+        p = self.published_covariance()[:2, :2]  # the failed matches' doubt included
         d = np.array([pose.x - self.ekf.pose.x, pose.y - self.ekf.pose.y])
         m2 = float(d @ np.linalg.solve(p + np.eye(2) * 1e-6, d))
         if m2 <= chi2.ppf(self.cfg.reloc_gate_probability, 2):
@@ -558,7 +563,7 @@ class Localizer:
         if self.matcher is None or self.map_store is None:
             raise BadInputError("hypothesis verification needs the tracking matcher and a map")
         base = self.confidence_baseline
-        need = self.cfg.verify_min_confidence if math.isnan(base) else self.cfg.verify_ratio * base
+        need = self._verify_bar(base)
         matched = []  # (confidence, base pose, covariance, matched radar pose) of every match off the edge
         notes = []
         bev = self._bev(scan, self.cfg.matcher.radar_px, velocity)  # one scan: one BEV for every place
@@ -606,6 +611,16 @@ class Localizer:
         # A little extra uncertainty on top of one scan's match: the filter settles over the next scans.
         cov = best[2] + np.diag([0.25, 0.25, math.radians(1.0) ** 2])
         return best[1], cov
+
+    def _verify_bar(self, base: float) -> float:
+        """Confidence a verified place (and, while lost or on probation, a match) needs: the global
+        localizer's own bar `verify_min_confidence`, lower on drives whose matches are generally
+        weaker (`verify_ratio` x the running baseline `base`; nan = none yet). A bar above the
+        global localizer's refused right answers on streets that match less well than the
+        baseline's."""
+        if math.isnan(base):
+            return self.cfg.verify_min_confidence
+        return min(self.cfg.verify_ratio * base, self.cfg.verify_min_confidence)
 
     def _agreement_px(self) -> int:
         """Half-width (pixels) of the wide map-agreement window."""
@@ -685,7 +700,7 @@ class Localizer:
         base = self.confidence_baseline
         if not math.isnan(base) and match.confidence < self.cfg.weak_ratio * base:
             return match, None  # weak: a flatter posterior than this place gives (wrong place?)
-        if self._lost and not math.isnan(base) and match.confidence < self.cfg.verify_ratio * base:
+        if self._lost and not math.isnan(base) and match.confidence < self._verify_bar(base):
             # While lost the covariance is wide and the gate lets look-alike matches through: only a
             # match as strong as a verified place may pull the dead-reckoned track (or end the loss).
             return match, None
