@@ -10,7 +10,7 @@ export RLL_TORCH_THREADS ?= 2
 # Radar scans are 1.5 MB messages: shared memory large enough for them (see the file).
 export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_large_messages.xml
 
-.PHONY: setup test test-all lint bench endurance demo clean
+.PHONY: setup test test-all lint bench endurance soak demo clean
 
 setup: $(STAMP)
 
@@ -24,6 +24,13 @@ $(STAMP): requirements-dev.txt setup.py pyproject.toml
 test: setup
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q test
+
+# The slow checks beside the test suite: the soak (30 minutes of the demo drive looped through
+# the live nodes; README, "Reliability").
+test-all: test soak
+
+soak: setup
+	$(PY) -m radar_lidar_loc.evaluation.live_faults --minutes 30 --check --out runs/soak
 
 lint: setup
 	$(PY) -m ruff check .

@@ -273,3 +273,78 @@ def test_verification_tells_look_alikes_apart_by_the_map_beyond_the_matcher_disc
         LocalizerConfig(verify_agreement_ratio=1.5)
     with pytest.raises(BadInputError, match="agreement_quantile"):
         LocalizerConfig(agreement_quantile=1.0)
+
+
+def test_search_widens_with_the_uncertainty_and_finds_a_pose_beyond_the_matcher_range(world):
+    """An initial pose 9 m off with an honest 4 m std: the +-6 m search alone cannot reach the
+    truth; the widened search (predictions 9.6 m apart) does, and narrows back once tracking."""
+    rng = np.random.default_rng(3)
+    truth = drive(12, Pose2(200.0, 300.0, 0.0))
+    odom = [Pose2(t.x - truth[0].x, t.y - truth[0].y, t.yaw) for t in truth]
+    results = {}
+    for steps in (0, 1):
+        loc = make_localizer(world, widen_max_steps=steps)
+        loc.set_initial_pose(truth[0] @ Pose2(9.0, 0.0, 0.0), np.diag([16.0, 16.0, math.radians(1.0) ** 2]))
+        errs, searched = [], []
+        for i, (t, o) in enumerate(zip(truth, odom, strict=True)):
+            res = loc.process(i * 250_000_000, radar_scan(world, t @ E, i * 250_000, rng), o)
+            errs.append(res.pose.distance(t))
+            searched.append(loc.searched_poses)
+        results[steps] = (errs, searched)
+    errs, searched = results[1]
+    assert searched[0] == 9 and errs[-1] < 0.5, (errs, searched)  # a 3 x 3 grid at first, then found
+    assert searched[-1] == 1  # narrowed back to the prediction once the covariance shrank
+    assert results[0][0][-1] > 3.0 and set(results[0][1]) == {1}, results[0]  # unreachable without it
+
+
+def test_failed_matches_widen_the_published_covariance_not_the_filter(world):
+    """A scan of another place (a kidnap without the jump in odometry): the match fails as weak, the
+    published position std reaches failure_doubt_m at once and grows per failure, the filter's own
+    covariance does not; loss after lost_after_failures."""
+    rng = np.random.default_rng(4)
+    truth = drive(20, Pose2(200.0, 300.0, 0.0))
+    loc = make_localizer(world)
+    loc.set_initial_pose(truth[0], np.diag([0.25, 0.25, math.radians(1.0) ** 2]))
+    for i in range(12):
+        res = loc.process(i * 250_000_000, radar_scan(world, truth[i] @ E, i * 250_000, rng), truth[i])
+    assert res.status == "tracking" and res.failures_in_row == 0
+    stds = []
+    for i in range(12, 15):  # the radar sees a place 150 m away
+        res = loc.process(i * 250_000_000, radar_scan(world, truth[i] @ Pose2(150.0, 40.0, 0.0) @ E, i * 250_000, rng),
+                          truth[i])
+        stds.append(math.sqrt(res.covariance[0, 0]))
+        assert math.sqrt(loc.ekf.covariance[0, 0]) < 1.0  # the filter itself is unchanged by the failures
+    assert stds[0] >= loc.cfg.failure_doubt_m and stds[0] < stds[1] < stds[2], stds
+    assert res.status == "lost" and "failed or weak" in res.loss_reason
+
+
+def test_a_map_source_that_does_not_cover_the_vehicle_is_not_matched_and_costs_no_failure(world):
+    """A map window that ends before the vehicle's surroundings: the scan is dead-reckoned (no match,
+    `map_missing`), it is no failure and no loss; matching resumes once the map covers it."""
+
+    class PartialMap(WorldMap):
+        def __init__(self, world, x_max):
+            super().__init__(world)
+            self.x_max = x_max
+
+        def covers(self, x, y, radius_m):
+            return x + radius_m <= self.x_max
+
+    rng = np.random.default_rng(5)
+    truth = drive(16, Pose2(200.0, 300.0, 0.0))
+    part = PartialMap(world, x_max=200.0 + 0.5 + 62.0 + 9.0)  # covers the first ~5 scans
+    loc = Localizer(part, LocalizerConfig(method="handcrafted", motion_compensation=False), base_to_radar=E,
+                    embedder=RawEmbedder())
+    assert loc.map_radius_m() == pytest.approx((112 + 12) * 0.5)
+    loc.set_initial_pose(truth[0], np.diag([0.25, 0.25, math.radians(1.0) ** 2]))
+    missing = []
+    for i in range(12):
+        res = loc.process(i * 250_000_000, radar_scan(world, truth[i] @ E, i * 250_000, rng), truth[i])
+        missing.append(res.map_missing)
+        assert res.status == "tracking" and res.failures_in_row == 0
+        assert (res.match is None) == res.map_missing
+    assert missing[:5] == [False] * 5 and all(missing[6:]), missing
+    part.x_max = 1e9  # the next window covers everything
+    res = loc.process(12 * 250_000_000, radar_scan(world, truth[12] @ E, 12 * 250_000, rng), truth[12])
+    assert not res.map_missing and res.update is not None and res.update.accepted
+    assert res.pose.distance(truth[12]) < 0.4

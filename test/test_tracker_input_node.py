@@ -143,3 +143,35 @@ def test_odometry_lookup_interpolates_between_the_bracketing_messages():
     assert hist.at(t0 - ODOM_MAX_GAP_NS - 1) is None
     hist.add(t0, poses[0])  # older than the newest: a replay restarted
     assert len(hist) == 1 and hist.last_stamp == t0
+
+
+def test_map_requests_ask_ahead_retry_and_stop_once_covered():
+    """The tracker's /map/request points: none while the window holds the match's disc plus the
+    margin; ahead of the vehicle along its velocity when it does not; repeated only after retry_s;
+    `waiting_s` counts from when the map stopped covering the disc itself."""
+    import math
+
+    import numpy as np
+
+    from radar_lidar_loc.geometry import Pose2
+    from radar_lidar_loc.tracking.map_requests import MapRequestConfig, MapRequester
+    from radar_lidar_loc.tracking.occupancy_window import OccupancyGridMap
+
+    grid = OccupancyGridMap(np.zeros((1200, 1200), np.int8), 0.0, 0.0, 0.25)  # 300 m square from (0, 0)
+    assert grid.covers(150.0, 150.0, 150.0) and not grid.covers(150.0, 150.0, 150.1)
+    assert not grid.covers(20.0, 150.0, 62.0)
+    req = MapRequester(MapRequestConfig(margin_m=30.0, lookahead_s=3.0, retry_s=1.0), need_radius_m=62.0)
+    assert req.request(0.0, None, None) is None  # nowhere needed yet
+    assert req.request(0.0, grid, Pose2(150.0, 150.0, 0.0), (10.0, 0.0, 0.0)) is None  # covered with margin
+    # 70 m from the centre, heading +y at 10 m/s: outside the margin but the disc is still there.
+    centre = req.request(10.0, grid, Pose2(150.0, 220.0, math.pi / 2), (10.0, 0.0, 0.0))
+    assert centre == (150.0 + 30.0 * math.cos(math.pi / 2), 220.0 + 30.0)  # 30 m ahead (look-ahead capped)
+    assert req.waiting_s(10.0) == 0.0 and req.requests == 1
+    assert req.request(10.5, grid, Pose2(150.0, 225.0, math.pi / 2), (10.0, 0.0, 0.0)) is None  # retry_s
+    # No map at all (a map server that is down): asked again after retry_s, and the wait is counted.
+    assert req.request(11.0, None, Pose2(150.0, 240.0, math.pi / 2)) == (150.0, 240.0)
+    assert req.request(11.5, None, Pose2(150.0, 245.0, math.pi / 2)) is None
+    assert req.request(12.1, None, Pose2(150.0, 250.0, math.pi / 2)) == (150.0, 250.0)
+    assert abs(req.waiting_s(12.1) - 1.1) < 1e-9 and req.requests == 3
+    new = OccupancyGridMap(np.zeros((1200, 1200), np.int8), 0.0, 100.0, 0.25)
+    assert req.request(12.5, new, Pose2(150.0, 250.0, math.pi / 2)) is None and req.waiting_s(12.5) == 0.0

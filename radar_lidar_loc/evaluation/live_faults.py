@@ -245,6 +245,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cpu-hogs", type=int, default=0)
     ap.add_argument("--kill-map-server-at", type=float, help="wall s after the replay starts")
     ap.add_argument("--map-server-down", type=float, default=10.0, help="wall s until map_server is started again")
+    ap.add_argument("--check", action="store_true",
+                    help="exit 1 unless every node lived, no pose was confidently wrong, every loop's time jump "
+                         "was recovered and no node's resident memory grew more than 5 %% after warm-up")
     args = ap.parse_args(argv)
     session, map_dir = args.session, args.map
     if session is None or map_dir is None:
@@ -267,7 +270,31 @@ def main(argv: list[str] | None = None) -> int:
     figures = run_live(session, map_dir, out, cfg)
     shown = {k: v for k, v in figures.items() if k != "rss_mb"}
     print(json.dumps(shown, indent=2))
+    if args.check:
+        problems = soak_problems(figures)
+        for text in problems:
+            print(f"[live_faults] FAILED: {text}", flush=True)
+        if problems:
+            return 1
+        print("[live_faults] passed: every node lived, no confident wrong pose, every time jump recovered, "
+              "memory flat", flush=True)
     return 0
+
+
+def soak_problems(figures: dict, max_growth: float = 0.05) -> list[str]:
+    """What a soak run's figures break of its targets (empty = none)."""
+    out = []
+    dead = [n for n, ok in figures["alive_at_end"].items() if not ok]
+    if dead:
+        out.append(f"node(s) not running at the end: {', '.join(dead)}")
+    if figures["confident_wrong_poses"]:
+        out.append(f"{figures['confident_wrong_poses']} confident wrong pose(s)")
+    if figures.get("loop_jumps_recovered", 0) != figures.get("loop_jumps", 0):
+        out.append(f"{figures['loop_jumps_recovered']} of {figures['loop_jumps']} loop time jumps recovered")
+    for n, g in figures["rss_growth"].items():
+        if g is not None and g > max_growth:
+            out.append(f"{n} resident memory grew {100 * g:.1f} % after warm-up (> {100 * max_growth:.0f} %)")
+    return out
 
 
 if __name__ == "__main__":

@@ -109,6 +109,9 @@ class LocalizerConfig:
     initial_std_m, initial_std_deg: covariance given to a pose from /initialpose without one.
     failure_doubt_m, failure_doubt_deg: per failed match in a row, the published covariance gets
       this standard deviation's square added on x, y (m) and yaw (deg) on top of the filter's.
+    widen_max_steps: while 3 sigma of the filter's position (yaw) exceeds the matcher's search, the
+      scan is also matched from predictions 1.6 search ranges apart, up to this many per side and
+      axis (1: a 3 x 3 grid, and +-1.6 x the yaw search); 0 = never.
     map_supersample, map_threshold: map windows are fetched at resolution / map_supersample and
       max-pooled, then cells above map_threshold become 1: the binary "any map cell under the
       pixel" occupancy the net was trained on (the simulator's map windows), from a map store's
@@ -167,6 +170,9 @@ class LocalizerConfig:
     # longer confirms is never published as confident.
     failure_doubt_m: float = 1.5
     failure_doubt_deg: float = 2.0
+    # While the filter's uncertainty outgrows the matcher's +-6 m / +-6 deg (a gap in the scans or
+    # the map, a long loss), the match is searched from a grid of predictions around it.
+    widen_max_steps: int = 1
     map_supersample: int = 2
     map_threshold: float = 0.2
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
@@ -200,6 +206,8 @@ class LocalizerConfig:
                self.reloc_confirmations) < 1:
             raise BadInputError("parameters 'baseline_scans', 'nis_window', 'recover_after', 'verify_candidates', "
                                 "'reloc_confirmations' must be >= 1")
+        if self.widen_max_steps < 0:
+            raise BadInputError(f"parameter 'widen_max_steps' must be >= 0, got {self.widen_max_steps}")
         if self.failure_doubt_m < 0 or self.failure_doubt_deg < 0:
             raise BadInputError("parameters 'failure_doubt_m' and 'failure_doubt_deg' must be >= 0")
         if self.reloc_spacing_m < 0 or self.probation_scans < 0:
@@ -300,6 +308,7 @@ class Localizer:
             self.matcher = Matcher(embedder if embedder is not None else make_embedder(self.cfg), self.cfg.matcher)
         self.relocalizations = 0
         self.lost_scans = 0
+        self.searched_poses = 0  # predictions the last match was searched from (1 unless widened)
         self.reset()
 
     # ------------------------------------------------------------------ control
@@ -693,8 +702,40 @@ class Localizer:
         return binary_window(self.map_store, pose, self.cfg.matcher.anchor_px, self.cfg.matcher.resolution_m,
                              self.cfg.map_supersample, self.cfg.map_threshold)
 
+    def _search_poses(self) -> list[Pose2]:
+        """Base poses to match from: the prediction, and while its uncertainty (3 sigma of the filter,
+        which grows with the motion since the last match) reaches past the matcher's search, a grid
+        of predictions around it whose searches overlap (at most `widen_max_steps` per side and
+        axis), and a turn either way when the yaw's does."""
+        pred = self.ekf.pose
+        poses = [pred]
+        if self.cfg.widen_max_steps < 1:
+            return poses
+        c = self.cfg.matcher
+        p = self.ekf.covariance
+        reach_xy = 3.0 * math.sqrt(max(float(np.linalg.eigvalsh(p[:2, :2])[-1]), 0.0))
+        if reach_xy > c.search_m:
+            step = 1.6 * c.search_m  # neighbouring searches overlap by a fifth
+            n = min(self.cfg.widen_max_steps, math.ceil((reach_xy - c.search_m) / step))
+            poses += [pred @ Pose2(i * step, j * step, 0.0) for i in range(-n, n + 1) for j in range(-n, n + 1)
+                      if (i, j) != (0, 0)]
+        if math.degrees(3.0 * math.sqrt(max(float(p[2, 2]), 0.0))) > c.search_deg:
+            turn = math.radians(1.6 * c.search_deg)
+            poses += [pred @ Pose2(0.0, 0.0, turn), pred @ Pose2(0.0, 0.0, -turn)]
+        return poses
+
     def _match_and_update(self, scan: PolarScan) -> tuple[MatchResult | None, UpdateOutcome | None]:
-        match, z, r = self._match_at(scan, self.ekf.pose, refine=False)
+        poses = self._search_poses()
+        self.searched_poses = len(poses)
+        best = None
+        for base in poses:
+            if base is not poses[0] and not self.covers(base):
+                continue
+            cand = self._match_at(scan, base, refine=False)
+            if best is None or (best[0].at_edge and not cand[0].at_edge) or (
+                    cand[0].at_edge == best[0].at_edge and cand[0].confidence > best[0].confidence):
+                best = cand
+        match, z, r = best
         if match.at_edge or match.confidence < self.cfg.min_confidence:
             return match, None
         base = self.confidence_baseline
