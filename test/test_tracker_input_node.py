@@ -175,3 +175,58 @@ def test_map_requests_ask_ahead_retry_and_stop_once_covered():
     assert abs(req.waiting_s(12.1) - 1.1) < 1e-9 and req.requests == 3
     new = OccupancyGridMap(np.zeros((1200, 1200), np.int8), 0.0, 100.0, 0.25)
     assert req.request(12.5, new, Pose2(150.0, 250.0, math.pi / 2)) is None and req.waiting_s(12.5) == 0.0
+
+
+def test_tracker_with_map_dir_lives_on_a_garbage_tile_and_names_it(live_drive, tmp_path, ros_env, monkeypatch, capfd):
+    """The tracker reading a map store (`map_dir`) whose tile under the drive is garbage: every scan
+    is still tracked (the tile is unknown area), the log names the file once, /diagnostics says
+    ERROR with the tile; the node's callbacks never raise."""
+    import math
+    import shutil
+
+    import numpy as np
+    import rclpy
+
+    from radar_lidar_loc.datasets.session import Session
+    from radar_lidar_loc.mapping.store import MapStore
+    from radar_lidar_loc.ros.common import DiagnosticsReporter, ns_to_stamp
+    from radar_lidar_loc.ros.tracker_node import TrackerNode
+
+    session_dir, map_src = live_drive
+    mdir = tmp_path / "map"
+    shutil.copytree(map_src, mdir)
+    with Session(session_dir) as session:
+        frames = [session[i] for i in range(6)]
+    store = MapStore(mdir)
+    start = frames[0].gt
+    tile = store.tile_path(next(t for t in store.tile_ids if _tile_holds(store, t, start.x, start.y)))
+    tile.write_bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8).tobytes())
+    for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RLL_TORCH_THREADS"):
+        monkeypatch.setenv(key, ros_env[key])
+    ext = session.info.base_to_radar
+    rclpy.init(args=["--ros-args", "-p", f"map_dir:={mdir}", "-p", f"base_to_radar_x:={ext.x}",
+                     "-p", f"base_to_radar_y:={ext.y}", "-p", f"base_to_radar_yaw:={ext.yaw}"])
+    tn = None
+    try:
+        tn = TrackerNode()
+        tn.localizer.set_initial_pose(start, np.diag([0.25, 0.25, math.radians(1.0) ** 2]))
+        capfd.readouterr()
+        for f in frames:
+            tn._track(f.stamp_ns, f.scan, ns_to_stamp(f.stamp_ns))
+        assert tn.diag.counters["scans_tracked"] == len(frames)
+        assert tn.diag.counters.get("scans_failed", 0) == 0
+        assert tn.diag.level == DiagnosticsReporter.ERROR and "unreadable map tile" in tn.diag.message
+        assert tn.diag.values["bad_tiles"] == tile.stem
+        err = capfd.readouterr().err
+        assert err.count(str(tile)) == 1, err  # named once, with what to do
+        assert "rebuild the map" in err and "unknown area" in err
+    finally:
+        if tn is not None:
+            tn.node.destroy_node()
+        rclpy.shutdown()
+
+
+def _tile_holds(store, tid: str, x: float, y: float) -> bool:
+    i, j = (int(v) for v in tid[1:].split("_y"))
+    size = store.grid.tile_size_m
+    return i * size <= x < (i + 1) * size and j * size <= y < (j + 1) * size

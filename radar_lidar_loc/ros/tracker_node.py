@@ -410,6 +410,8 @@ class TrackerNode:
             self.diag.count("scans_failed")
             self.log.warn(re.sub(r"[-0-9.]+", "#", str(exc)), f"tracking failed on this scan: {exc}")
             return
+        finally:
+            self._report_bad_tiles()
         if res is None:
             self._awaiting_pose = (stamp_ns, scan, stamp_msg)
             wanted = self.global_source.wanted
@@ -440,6 +442,17 @@ class TrackerNode:
         if self._tf is not None and odom is not None:
             self._publish_tf(res.pose @ odom.inverse(), stamp_msg)
         self._report(res)
+
+    def _report_bad_tiles(self) -> None:
+        """With `map_dir`: each tile the map store found unreadable (read as unknown area) once in
+        the log, naming the file, and in /diagnostics for as long as the node runs."""
+        bad = getattr(self.localizer.map_store, "bad_tiles", None)
+        if not bad:
+            return
+        for tid in sorted(set(bad) - self._bad_tiles_reported):
+            self._bad_tiles_reported.add(tid)
+            self.node.get_logger().error(f"{bad[tid]} (the tracker reads it as unknown area meanwhile)")
+        self.diag.set("bad_tiles", ",".join(sorted(bad)))
 
     def _covers(self, base: Pose2) -> bool:
         """Whether the current map source holds what a match at base pose `base` reads."""
@@ -553,7 +566,10 @@ class TrackerNode:
         d.set("ellipse_angle_deg", round(math.degrees(math.atan2(evecs[1, 1], evecs[0, 1])), 2))
         d.set("yaw_std_deg", round(math.degrees(math.sqrt(res.covariance[2, 2])), 4))
         d.set("position_std_m", round(float(math.sqrt(max(res.covariance[0, 0], res.covariance[1, 1]))), 3))
-        if res.status == STATUS_LOST:
+        if self._bad_tiles_reported:
+            d.status(DiagnosticsReporter.ERROR, f"{len(self._bad_tiles_reported)} unreadable map tile(s) read as "
+                                                f"unknown area (rebuild the map): {res.status}")
+        elif res.status == STATUS_LOST:
             d.status(DiagnosticsReporter.WARN, "lost: dead reckoning, waiting for global localization to relocalize")
         elif res.map_missing:
             d.status(DiagnosticsReporter.WARN, "dead reckoning: no map around the vehicle yet (waiting for /map/local)")
