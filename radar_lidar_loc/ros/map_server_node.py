@@ -167,10 +167,10 @@ class MapServerNode(Node):
         self.diag.set("last_window_ms", dt * 1e3)
         self.diag.set("last_update", f"({x:.1f}, {y:.1f}) from {source} at "
                                      f"{stamp.sec}.{stamp.nanosec:09d}")
+        self._update_diag()  # before the status: a status change is published at once
         if not self.store.bad_tiles:
             self.diag.status(DiagnosticsReporter.OK, f"serving /map/local around ({x:.0f}, {y:.0f})")
         self._report_bad_tiles(grid.bad_tiles, "/map/local")
-        self._update_diag()
 
     def _report_bad_tiles(self, bad: list[str], where: str) -> None:
         if not bad:

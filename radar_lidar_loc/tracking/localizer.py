@@ -703,13 +703,15 @@ class Localizer:
                              self.cfg.map_supersample, self.cfg.map_threshold)
 
     def _search_poses(self) -> list[Pose2]:
-        """Base poses to match from: the prediction, and while its uncertainty (3 sigma of the filter,
-        which grows with the motion since the last match) reaches past the matcher's search, a grid
-        of predictions around it whose searches overlap (at most `widen_max_steps` per side and
-        axis), and a turn either way when the yaw's does."""
+        """Base poses to match from: the prediction, and (not while lost) when its uncertainty (3
+        sigma of the filter, which grows with the motion since the last match) reaches past the
+        matcher's search, a grid of predictions around it whose searches overlap (at most
+        `widen_max_steps` per side and axis), and a turn either way when the yaw's does."""
         pred = self.ekf.pose
         poses = [pred]
-        if self.cfg.widen_max_steps < 1:
+        if self.cfg.widen_max_steps < 1 or self._lost:
+            # While lost the global localizer finds the place: a wide search there costs up to 11
+            # matches a scan and mostly finds look-alikes.
             return poses
         c = self.cfg.matcher
         p = self.ekf.covariance
