@@ -57,3 +57,35 @@ def test_two_cpu_bound_processes_beside_the_nodes(live_drive, tmp_path):
     assert f["rmse_translation_m"] <= 0.5, f
     assert f["longest_gap_s"] <= 10.0, f
     assert f["answered"] >= 0.6 * f["sent_scans"], f
+
+
+def test_fault_timeline_jumps_the_radar_and_keeps_the_odometry_continuous(live_drive):
+    """The kidnap timeline: no scan of the skipped stretch is sent, later scans keep their place in
+    time (stamp = recorded - skip) but show the place SKIP_S further on, and the odometry goes on
+    from where it was without a jump."""
+    from radar_lidar_loc.datasets.session import Session
+    from radar_lidar_loc.ros.fault_replay import build_timeline
+
+    session, _ = live_drive
+    with Session(session) as s:
+        plain = build_timeline(s, None)
+        kid = build_timeline(s, (8.0, 22.0))
+    t0 = plain[0].stamp_ns
+    cut, skip = t0 + 8_000_000_000, 22_000_000_000
+    assert all(e.stamp_ns == e.src_ns for e in plain)
+    assert [e.stamp_ns for e in kid] == sorted(e.stamp_ns for e in kid)
+    radar = [e for e in kid if e.kind == "radar"]
+    assert not any(cut <= e.src_ns < cut + skip for e in radar)
+    after = [e for e in radar if e.src_ns >= cut + skip]
+    assert after and all(e.stamp_ns == e.src_ns - skip for e in after)
+    assert len(radar) == len([e for e in plain if e.kind == "radar"]) - sum(
+        cut <= e.src_ns < cut + skip for e in plain if e.kind == "radar")
+
+    def rates(events):
+        odom = [e for e in events if e.kind == "odom"]
+        steps = [(a.payload.inverse() @ b.payload, (b.stamp_ns - a.stamp_ns) * 1e-9) for a, b in zip(odom, odom[1:])]
+        return (max(abs(u.x) / dt for u, dt in steps if dt > 0), max(abs(u.yaw) / dt for u, dt in steps if dt > 0))
+
+    # No jump at the cut: the odometry moves no faster, and turns no faster, than the recorded drive.
+    (v_kid, w_kid), (v_plain, w_plain) = rates(kid), rates(plain)
+    assert v_kid <= v_plain + 1e-6 and w_kid <= w_plain + 1e-6, (v_kid, v_plain, w_kid, w_plain)
