@@ -240,7 +240,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("runs/live_faults"))
     ap.add_argument("--rate", type=float, default=1.0)
     ap.add_argument("--loops", type=int, default=1)
-    ap.add_argument("--minutes", type=float, help="loop the drive for this many minutes of replay (soak)")
+    ap.add_argument("--minutes", type=float, help="loop the drive for this many minutes of drive time (soak; "
+                                                   "at --rate R it takes 1/R of that)")
     ap.add_argument("--kidnap", type=float, nargs=2, metavar=("AT_S", "SKIP_S"))
     ap.add_argument("--cpu-hogs", type=int, default=0)
     ap.add_argument("--kill-map-server-at", type=float, help="wall s after the replay starts")
@@ -259,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.minutes:
         from radar_lidar_loc.commands.demo import info_duration_s
 
-        loops = max(1, math.ceil(args.minutes * 60.0 * args.rate / max(info_duration_s(session), 1.0)))
+        loops = max(1, math.ceil(args.minutes * 60.0 / max(info_duration_s(session), 1.0)))
     cfg = LiveRunConfig(rate=args.rate, loops=loops, kidnap=tuple(args.kidnap) if args.kidnap else None,
                         cpu_hogs=args.cpu_hogs, kill_map_server_at_s=args.kill_map_server_at,
                         map_server_down_s=args.map_server_down)

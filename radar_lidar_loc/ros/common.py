@@ -6,6 +6,7 @@ core types (`PolarScan`, `Pose2`).
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import math
 import sys
@@ -221,11 +222,27 @@ def declare_config(node: Node, cls: type) -> Any:
     return load_config(cls, nested)
 
 
+def return_large_buffers_to_the_os(threshold_bytes: int = 1 << 20) -> None:
+    """Keep allocations of `threshold_bytes` and more out of the heap (glibc `mallopt`).
+
+    glibc raises its mmap threshold after large frees (up to 32 MB), so the 1.5-6 MB buffers of
+    every radar scan end up on the heap and fragment it: in a 30 minute soak the global
+    localizer's resident memory crept up 6.7 %. A fixed threshold keeps them mmapped, returned to
+    the system when freed. No-op where glibc is not the C library.
+    """
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-3, int(threshold_bytes))  # M_MMAP_THRESHOLD; setting it stops the adjustment
+    except (OSError, AttributeError):
+        pass
+
+
 def run_node(make_node: Callable[[], Node], argv: list[str] | None = None) -> int:
     """rclpy boilerplate for `main()`: init, build the node, spin, shut down cleanly.
 
     A configuration or start-up `RllError` is printed as one line and the process exits 1.
     """
+    return_large_buffers_to_the_os()
     rclpy.init(args=argv if argv is not None else sys.argv)
     node = None
     try:
