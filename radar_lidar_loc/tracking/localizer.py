@@ -499,7 +499,9 @@ class Localizer:
             return False
         gp = self.global_localizer.localize(scan, self.base_to_radar)
         if gp is None:  # the source has no new answer (e.g. a topic's answer was used already)
-            return False
+            gp = self._pending_answer()
+            if gp is None:
+                return False
         if self.matcher is None or self.map_store is None:  # nothing to verify with: trust a confident answer
             if not gp.confident:
                 return False
@@ -522,6 +524,20 @@ class Localizer:
             if self.cfg.probation_scans and not math.isnan(base):
                 self._probation = (self._verify_bar(base), [])
         return True
+
+    def _pending_answer(self) -> _Hypothesis | None:
+        """While a verified place outside the gate waits for an agreeing answer: that place carried
+        by the filter's motion, once the vehicle has moved `reloc_spacing_m` since, as this scan's
+        hypothesis. Verified again on this later scan it is the agreeing answer the confirmation
+        asks for (two scans that far apart matching the map at poses odometry links), without
+        waiting seconds for the global localizer's next one; if it fails, the place is dropped."""
+        if self._pending_reloc is None or self.matcher is None or self.map_store is None:
+            return None
+        prev, track_then, _ = self._pending_reloc
+        if track_then.distance(self.ekf.pose) < self.cfg.reloc_spacing_m:
+            return None
+        carried = prev @ (track_then.inverse() @ self.ekf.pose)
+        return _Hypothesis(carried) if self.covers(carried) else None
 
     def _confirmed(self, pose: Pose2) -> bool:
         """While lost: may the track jump to the verified `pose`? (module docstring, step 6)"""
@@ -748,6 +764,14 @@ class Localizer:
             # match as strong as a verified place may pull the dead-reckoned track (or end the loss).
             return match, None
         return match, self.ekf.update(z, r)
+
+
+@dataclass(frozen=True)
+class _Hypothesis:
+    """One place to verify (what `verify_hypotheses` reads of a global answer)."""
+
+    pose: Pose2
+    candidates: tuple = ()
 
 
 def _metres(d: np.ndarray) -> str:
