@@ -42,7 +42,9 @@ Per scan (`process`):
    once; one outside it (a kidnap, or a look-alike place while the vehicle drives where the map
    has nothing) only after `reloc_confirmations` verified answers in a row, taken at least
    `reloc_spacing_m` of travel apart, agree with each other once carried forward by the filter's
-   motion (within `reloc_agree_m`, `reloc_agree_deg`). After a relocalization the next
+   motion (within `reloc_agree_m`, `reloc_agree_deg`); with no new answer, the waiting place
+   carried by the filter's motion is verified again on a scan that far on (`_pending_answer`).
+   After a relocalization the next
    `probation_scans` matches must keep a median confidence at the verification bar of before,
    else the track is declared lost again (single answers off the map once jumped the track to
    look-alike places; docs/tracking.md). While lost, only matches at the verification bar update
