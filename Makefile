@@ -23,11 +23,15 @@ $(STAMP): requirements-dev.txt setup.py pyproject.toml
 
 test: setup
 	$(PY) -m ruff check .
-	$(PY) -m pytest -q test
+	$(PY) -m pytest -q test -m "not live_load"
 
 # The slow checks beside the test suite: the soak (30 minutes of the demo drive looped through
 # the live nodes; README, "Reliability").
-test-all: test soak
+# The live fault runs whose timing depends on the machine's load (kidnap recovery within 40 scans,
+# two CPU hogs beside the nodes: they passed 1-2 of 3 clean-clone CI runs), then the soak.
+test-all: test
+	$(PY) -m pytest -q test -m live_load
+	$(MAKE) soak
 
 soak: setup
 	$(PY) -m radar_lidar_loc.evaluation.live_faults --minutes 30 --check --out runs/soak

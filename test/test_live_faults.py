@@ -25,6 +25,7 @@ def _run(live_drive, tmp_path, **kw) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.live_load
 def test_kidnap_is_declared_at_once_and_recovered_through_the_global_localizer(live_drive, tmp_path):
     # 22 s ahead along the drive: > 100 m away at once, with the odometry going on without a jump.
     f = _run(live_drive, tmp_path, kidnap=(8.0, 22.0))
@@ -52,6 +53,7 @@ def test_map_server_killed_and_restarted_costs_only_the_scans_in_between(live_dr
 
 
 @pytest.mark.slow
+@pytest.mark.live_load
 def test_two_cpu_bound_processes_beside_the_nodes(live_drive, tmp_path):
     f = _run(live_drive, tmp_path, cpu_hogs=2)
     assert f["rmse_translation_m"] <= 0.5, f
