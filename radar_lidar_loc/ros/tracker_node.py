@@ -431,8 +431,6 @@ class TrackerNode:
         self.diag.count("scans_tracked")
         if res.map_missing:
             self.diag.count("scans_without_map")
-        if res.turning_too_fast:
-            self.diag.count("scans_not_matched_turning")
         if res.status == STATUS_LOST or res.failures_in_row >= 2:
             self._ask_global_localizer()  # in doubt already: the answer is on its way when the loss comes
         if self.global_source.wanted is not None and self.global_source.has_new:

@@ -111,8 +111,6 @@ class LocalizerConfig:
     initial_std_m, initial_std_deg: covariance given to a pose from /initialpose without one.
     failure_doubt_m, failure_doubt_deg: per failed match in a row, the published covariance gets
       this standard deviation's square added on x, y (m) and yaw (deg) on top of the filter's.
-    max_match_yaw_rate_rad_s: a scan taken while base_link turns faster than this (rad/s, from
-      odometry or the track) is predicted, not matched, and is no failure.
     widen_max_steps: while 3 sigma of the filter's position (yaw) exceeds the matcher's search, the
       scan is also matched from predictions 1.6 search ranges apart, up to this many per side and
       axis (1: a 3 x 3 grid, and +-1.6 x the yaw search); 0 = never.
@@ -177,7 +175,6 @@ class LocalizerConfig:
     # While the filter's uncertainty outgrows the matcher's +-6 m / +-6 deg (a gap in the scans or
     # the map, a long loss), the match is searched from a grid of predictions around it.
     widen_max_steps: int = 1
-    max_match_yaw_rate_rad_s: float = 1.0
     map_supersample: int = 2
     map_threshold: float = 0.2
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
@@ -211,8 +208,6 @@ class LocalizerConfig:
                self.reloc_confirmations) < 1:
             raise BadInputError("parameters 'baseline_scans', 'nis_window', 'recover_after', 'verify_candidates', "
                                 "'reloc_confirmations' must be >= 1")
-        if not self.max_match_yaw_rate_rad_s > 0:
-            raise BadInputError(f"parameter 'max_match_yaw_rate_rad_s' must be > 0, got {self.max_match_yaw_rate_rad_s}")
         if self.widen_max_steps < 0:
             raise BadInputError(f"parameter 'widen_max_steps' must be >= 0, got {self.widen_max_steps}")
         if self.failure_doubt_m < 0 or self.failure_doubt_deg < 0:
@@ -252,7 +247,6 @@ class TrackResult:
     loss_reason: str = ""  # why the track is (or was just declared) lost; "" while tracking
     confidence_baseline: float = float("nan")  # running median confidence of good matches
     map_missing: bool = False  # the map source does not cover the scan's surroundings: not matched
-    turning_too_fast: bool = False  # yaw rate above max_match_yaw_rate_rad_s: not matched
 
 
 def _rot3(yaw: float) -> np.ndarray:
@@ -417,10 +411,7 @@ class Localizer:
 
         match = update = None
         map_missing = self.matcher is not None and not relocalized and not self.covers(self.ekf.pose)
-        # A scan swept while turning this fast is smeared beyond what the de-skew undoes (the
-        # simulator's on-the-spot turns reach 7 rad/s): odometry predicts it, no match, no failure.
-        turning = abs(float(self._velocity[2])) > self.cfg.max_match_yaw_rate_rad_s
-        if self.matcher is not None and not map_missing and not relocalized and not turning:
+        if self.matcher is not None and not map_missing and not relocalized:
             match, update = self._match_and_update(scan)
             ok = update is not None and update.accepted
             self._failures = 0 if ok else self._failures + 1
@@ -454,8 +445,7 @@ class Localizer:
                            STATUS_LOST if self._lost else STATUS_TRACKING,
                            tuple(float(v) for v in self._velocity), match, update, relocalized, self._failures,
                            self.lost_scans, self.relocalizations, (time.perf_counter() - t0) * 1000.0,
-                           self._loss_reason, self.confidence_baseline, map_missing,
-                           turning and not map_missing and not relocalized and self.matcher is not None)
+                           self._loss_reason, self.confidence_baseline, map_missing)
 
     def published_covariance(self) -> np.ndarray:
         """The filter's covariance widened by `failure_doubt_*` per failed match in a row (3x3)."""
