@@ -197,16 +197,14 @@ class _OpensAFile:
 
 def _malicious_weights(tmp_path: Path) -> list[Path]:
     """Two files whose load would run code (create tmp_path/payload_ran): torch.save's zip archive
-    of a dict shaped like ours, and a bare pickle."""
-    import pickle
-
+    of a dict shaped like ours, and torch's legacy (non-zip) format of the same."""
     import torch
 
     payload = _OpensAFile(tmp_path / "payload_ran")
-    archive, bare = tmp_path / "evil.pt", tmp_path / "evil.pkl"
+    archive, legacy = tmp_path / "evil.pt", tmp_path / "evil_legacy.pt"
     torch.save({"state_dict": {}, "meta": payload}, archive)
-    bare.write_bytes(pickle.dumps(payload))
-    return [archive, bare]
+    torch.save({"state_dict": {}, "meta": payload}, legacy, _use_new_zipfile_serialization=False)
+    return [archive, legacy]
 
 
 def _assert_one_line_not_weights(message: str, path: Path) -> None:
