@@ -45,7 +45,7 @@ bench: setup
 # Not part of `make test`: >= 100 km of simulated driving, hours on 2 cores (README, "Endurance").
 # Maps are built once per world into ~/.cache/radar_lidar_loc/endurance and reused.
 endurance: setup
-	$(PY) scripts/endurance.py --km 100 --out runs/endurance.json
+	$(PY) scripts/endurance.py --km 100 --jobs 2 --out runs/endurance.json
 
 demo: setup
 	$(VENV)/bin/rll demo --out runs/demo

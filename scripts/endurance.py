@@ -2,7 +2,9 @@
 
 Builds (or reuses from --cache-dir) one map per world from a drive that covers the town, then
 drives query loops through it on other days, rendering each radar scan and handing it straight to
-the Localizer (no bags). Prints a per-segment table and writes everything to --out (JSON).
+the Localizer (no bags). Prints a per-segment table and writes everything to --out (JSON); each
+finished drive is also kept in <out stem>.drives/, so a stopped run goes on where it stopped when
+started again with the same options.
 Definitions of losses, confident wrong poses and segments: radar_lidar_loc/evaluation/endurance.py.
 """
 
@@ -31,6 +33,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--world-size-m", type=float, default=0.0,
                     help="town size (m) instead of the presets' 1500 m (0 = preset; small towns for quick checks)")
     ap.add_argument("--config", type=Path, help="YAML with LocalizerConfig fields (as `rll eval tracking --config`)")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="worker processes, one torch thread each (default 1: this process; 2 on a 2-core machine)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)
     try:
@@ -42,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
                               segment_km=args.segment_km, map_max_km=args.map_max_km,
                               world_size_m=args.world_size_m, localizer=loc_cfg,
                               cache_dir=str(args.cache_dir), progress=not args.no_progress)
-        result = run_endurance(cfg, args.out)
+        result = run_endurance(cfg, args.out, jobs=args.jobs)
     except RllError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -153,3 +153,40 @@ def test_short_run_end_to_end(tmp_path, capsys):
     world = _world("urban", cfg)
     map_dir, account = build_town_map(SampleGenerator(world.preset, cfg.seed, world=world), map_tour(world, cfg), cfg)
     assert account["cached"] and str(map_dir) == m["map_dir"]
+
+
+@pytest.mark.slow
+def test_two_workers_then_a_stopped_run_goes_on_where_it_stopped(tmp_path, capsys):
+    """Two worker processes share two drives; a run started again redoes only the missing drive
+    (a stale claim left by a stopped worker does not block it); another configuration is refused."""
+    spec = importlib.util.spec_from_file_location("endurance_script", REPO / "scripts" / "endurance.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    out, cache = tmp_path / "endurance.json", tmp_path / "cache"
+    common = ["--worlds", "urban", "--world-size-m", "300", "--map-max-km", "0.3", "--segment-km", "0.25",
+              "--drive-km", "0.2", "--out", str(out), "--cache-dir", str(cache), "--no-progress"]
+    assert script.main(["--km", "0.4", "--jobs", "2", *common]) == 0
+    r = json.loads(out.read_text())
+    records = out.with_name("endurance.drives")
+    assert r["complete"] and r["machine"]["jobs"] == 2 and [(d["world"], d["day"]) for d in r["drives"]] == \
+        [("urban", 1), ("urban", 2)]
+    logs = sorted(p.name for p in records.glob("worker-*.log"))
+    assert logs == ["worker-drives---start-0.log", "worker-drives---start-1.log", "worker-map-urban.log"]
+    assert all("day" in (records / n).read_text() for n in logs[:2])  # each worker drove one drive
+    assert r["maps"][0]["keyframes_in_database"] > 100 and not r["maps"][0]["cached"]
+    assert r["drives_from_earlier_runs"] == 0 and len(r["commits"]) == 1
+    day1 = json.loads((records / "urban-day01.json").read_text())
+
+    (records / "urban-day02.json").unlink()
+    (records / "urban-day02.claim").touch()  # what a killed worker leaves
+    capsys.readouterr()
+    assert script.main(["--km", "0.4", "--jobs", "1", *common]) == 0
+    r2 = json.loads(out.read_text())
+    assert r2["complete"] and r2["drives_from_earlier_runs"] == 1 and r2["machine"]["jobs"] == 1
+    assert json.loads((records / "urban-day01.json").read_text())["finished_utc"] == day1["finished_utc"]
+    assert r2["drives"][0] == r["drives"][0] and r2["totals"]["frames"] == sum(d["frames"] for d in r2["drives"])
+    assert r2["totals"]["km_driven"] == pytest.approx(sum(d["length_km"] for d in r2["drives"]))
+    assert not list(records.glob("*.claim"))
+
+    assert script.main(["--km", "0.4", "--seed", "1011", *common]) == 2
+    assert "another configuration" in capsys.readouterr().err

@@ -13,7 +13,6 @@ import argparse
 import hashlib
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -23,6 +22,7 @@ from pathlib import Path
 import yaml
 
 from radar_lidar_loc.errors import BadInputError
+from radar_lidar_loc.provenance import git_commit
 
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "nn" / "weights" / "place_recognition.pt"
 
@@ -114,13 +114,6 @@ def _config(args):
     return cfg
 
 
-def _git_commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parents[2],
-                             capture_output=True, text=True, timeout=10, check=False)
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def _cache_file(cache_dir: Path, preset: str, seed: int, routes: int, cfg) -> Path:
@@ -208,7 +201,7 @@ def run(args: argparse.Namespace) -> int:
     cache_dir = args.cache or Path(tempfile.gettempdir()) / "rll_place_recognition_cache"
     cache_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    git_commit = _git_commit()  # the code that trains, not what HEAD is when training ends
+    commit = git_commit()  # the code that trains, not what HEAD is when training ends
     worlds = [(p, s) for p in cfg.presets for s in cfg.train_seeds]
     worlds += [w for w in args.extra_worlds if w not in worlds]
     jobs = [(p, s, cfg.routes_per_world) for p, s in worlds] + [(p, cfg.val_seed, cfg.val_routes_per_world)
@@ -229,7 +222,7 @@ def run(args: argparse.Namespace) -> int:
     command = "rll " + " ".join(sys.argv[1:]) if Path(sys.argv[0]).name in ("rll", "cli.py") else " ".join(sys.argv)
     record = {
         "command": command,
-        "git_commit": git_commit,
+        "git_commit": commit,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "training_seconds": round(t_total, 1),
         "sample_seconds": round(t_samples, 1),

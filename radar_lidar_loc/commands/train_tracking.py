@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 from radar_lidar_loc.errors import BadInputError, BadWeightsError
+from radar_lidar_loc.provenance import git_commit
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,12 +37,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="overwrite an existing weights file")
 
 
-def _git_head() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=Path(__file__).resolve().parents[2]).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def _plot_losses(history: dict, path: Path) -> None:
@@ -128,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     def bar_factory(total, desc):
         return tqdm(total=total, desc=desc, unit="batch")
 
-    git_head = _git_head()  # the code that trains, not what HEAD is when training ends
+    git_head = git_commit()  # the code that trains, not what HEAD is when training ends
     history = train(net, train_set, val_set, cfg, bar_factory, log=lambda m: print(m, file=sys.stderr))
     record = {
         "command": "rll train tracking " + " ".join(sys.argv[3:] if sys.argv[1:3] == ["train", "tracking"] else sys.argv[1:]),

@@ -49,6 +49,7 @@ Definitions (per query drive; `EnduranceConfig` holds the thresholds):
 from __future__ import annotations
 
 import datetime
+import hashlib
 import json
 import math
 import os
@@ -60,9 +61,10 @@ from pathlib import Path
 
 import numpy as np
 
-from radar_lidar_loc.errors import BadInputError
+from radar_lidar_loc.errors import BadInputError, RllError
 from radar_lidar_loc.evaluation.metrics import rmse
 from radar_lidar_loc.geometry import Pose2, wrap_angle
+from radar_lidar_loc.provenance import git_commit
 from radar_lidar_loc.sim.presets import PRESETS
 from radar_lidar_loc.tracking.localizer import STATUS_LOST, STATUS_TRACKING, LocalizerConfig
 
@@ -385,90 +387,304 @@ def stream_drive(gen, localizer, nodes: list[int], day: int, length_m: float, cf
     return frames, account
 
 
+# ------------------------------------------------------------------------------ drives as records
+@dataclass(frozen=True)
+class DriveTask:
+    """One query drive of a run: `world`, its `day` (1, 2, ... per world) and its length (m)."""
+
+    world: str
+    day: int
+    length_m: float
+
+    @property
+    def name(self) -> str:
+        return f"{self.world}-day{self.day:02d}"
+
+
+def drive_tasks(cfg: EnduranceConfig) -> list[DriveTask]:
+    """Every query drive of `cfg`, world by world (in `cfg.worlds` order), days in order."""
+    days: dict[str, int] = {}
+    tasks = []
+    for world, length in plan_drives(cfg):
+        days[world] = days.get(world, 0) + 1
+        tasks.append(DriveTask(world, days[world], length))
+    order = list(dict.fromkeys(cfg.worlds))
+    return sorted(tasks, key=lambda t: (order.index(t.world), t.day))
+
+
+def config_key(cfg: EnduranceConfig) -> str:
+    """Hash of what decides a drive's outcome: everything in `cfg` but the total length (a longer
+    run repeats a shorter one's drives, then adds more), the cache folder and the progress bars."""
+    plain = {k: v for k, v in _plain(asdict(cfg)).items() if k not in ("km", "cache_dir", "progress")}
+    return hashlib.sha256(json.dumps(plain, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def records_dir(out_json: str | Path) -> Path:
+    """Where a run keeps one JSON record per finished drive: `<out stem>.drives/` beside `out_json`."""
+    out = Path(out_json)
+    return out.with_name(out.stem + ".drives")
+
+
+FRAME_ARRAYS = ("t_s", "distance_m", "error_m", "error_deg", "std_m", "relocalized", "initialized_here",
+                "latency_ms", "sim_ms")
+
+
+def frames_to_json(frames: DriveFrames) -> dict:
+    """`frames` as plain JSON values (NaN becomes null)."""
+    out = {name: _json_safe(np.asarray(getattr(frames, name)).tolist()) for name in FRAME_ARRAYS}
+    out["status"] = list(frames.status)
+    out["loss_reasons"] = {str(k): v for k, v in frames.loss_reasons.items()}
+    return out
+
+
+def frames_from_json(d: dict) -> DriveFrames:
+    """Inverse of `frames_to_json` (null becomes NaN)."""
+    arrays = {name: np.array(d[name], dtype=float) for name in FRAME_ARRAYS}
+    for name in ("relocalized", "initialized_here"):
+        arrays[name] = arrays[name].astype(bool)
+    return DriveFrames(status=list(d["status"]), loss_reasons={int(k): v for k, v in d["loss_reasons"].items()},
+                       **arrays)
+
+
+def _write_json(path: Path, data: dict) -> None:
+    """Atomically (temporary name, then rename): a reader never sees half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(_json_safe(data), indent=1, allow_nan=False))
+    os.replace(tmp, path)
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        raise BadInputError(f"{path} is not a readable endurance record ({exc}): delete it and run again") from exc
+
+
+# ------------------------------------------------------------------------------------ the workers
+def prepare_map(world_name: str, cfg: EnduranceConfig, directory: Path) -> dict:
+    """Build (or take from the cache) `world_name`'s map; its account goes to
+    `directory/map-<world>.json` the first time (so a cached rebuild does not hide its cost)."""
+    world = _world(world_name, cfg)
+    from radar_lidar_loc.sim.samples import SampleGenerator
+
+    gen = SampleGenerator(world.preset, cfg.seed, world=world)
+    map_dir, account = build_town_map(gen, map_tour(world, cfg), cfg)
+    path = directory / f"map-{world_name}.json"
+    if not path.is_file():
+        _write_json(path, {**account, "map_dir": str(map_dir)})
+    return account
+
+
+class _WorldRun:
+    """What one worker holds for the world it drives in: its simulator, map tour and Localizer."""
+
+    def __init__(self, world_name: str, cfg: EnduranceConfig):
+        from radar_lidar_loc.mapping.store import MapStore
+        from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer
+        from radar_lidar_loc.sim.samples import SampleGenerator
+        from radar_lidar_loc.tracking.localizer import Localizer, make_embedder
+
+        tw = time.perf_counter()
+        self.name = world_name
+        self.world = _world(world_name, cfg)
+        self.gen = SampleGenerator(self.world.preset, cfg.seed, world=self.world)
+        self.tour = map_tour(self.world, cfg)
+        map_dir, _ = build_town_map(self.gen, self.tour, cfg)  # from the cache: the map phase built it
+        store = MapStore(map_dir)
+        tg = time.perf_counter()
+        gl = GlobalLocalizer(store, weights=cfg.global_weights or None)
+        self.setup = {"global_localizer_load_s": round(time.perf_counter() - tg, 1), "keyframes_in_database": len(gl)}
+        lcfg = cfg.localizer
+        embedder = make_embedder(lcfg) if lcfg.method != "odometry_only" else None
+        self.localizer = Localizer(store, lcfg, gl, base_to_radar=self.gen.base_to_radar, embedder=embedder)
+        self.localizer.warm_up()
+        self.setup["world_setup_s"] = round(time.perf_counter() - tw, 1)
+
+
+def run_drive(wr: _WorldRun, task: DriveTask, cfg: EnduranceConfig, bar=None) -> dict:
+    """Drive `task` in `wr`'s world and score it -> its record (plain JSON values)."""
+    nodes = query_nodes(wr.world, wr.tour, task.day, task.length_m, cfg)
+    frames, account = stream_drive(wr.gen, wr.localizer, nodes, task.day, task.length_m, cfg, bar)
+    segments, losses = score_drive(frames, cfg, task.world, task.day)
+    account.update(_totals(frames, cfg, segments, losses))
+    return {"config_key": config_key(cfg), "world": task.world, "day": task.day, "length_m": task.length_m,
+            "commit": git_commit(), "finished_utc": _now(), "world_setup": wr.setup, "account": account,
+            "segments": segments, "losses": losses, "frames": frames_to_json(frames)}
+
+
+def work_on_drives(cfg: EnduranceConfig, directory: Path, start: int = 0, bar=None, on_record=None) -> None:
+    """Drive every task of `cfg` that has no record in `directory` yet and that no other worker has
+    claimed, going round the task list from index `start` (two workers start apart, so each keeps
+    to its worlds). A drive is claimed by creating `<name>.claim` exclusively, and its record is
+    written atomically to `<name>.json`; `on_record(record)` is called after each."""
+    tasks = drive_tasks(cfg)
+    wr: _WorldRun | None = None
+    for i in range(len(tasks)):
+        task = tasks[(start + i) % len(tasks)]
+        record_file, claim = directory / f"{task.name}.json", directory / f"{task.name}.claim"
+        if record_file.is_file():
+            continue
+        try:
+            os.close(os.open(claim, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        except FileExistsError:
+            continue  # another worker drives it
+        if wr is None or wr.name != task.world:
+            wr = None  # one world in memory at a time
+            wr = _WorldRun(task.world, cfg)
+        record = run_drive(wr, task, cfg, bar)
+        _write_json(record_file, record)
+        claim.unlink(missing_ok=True)
+        if on_record is not None:
+            on_record(record)
+
+
 # ---------------------------------------------------------------------------------------- the run
-def run_endurance(cfg: EnduranceConfig, out_json: str | Path | None = None) -> dict:
-    """Drive, localize and score everything `cfg` asks for; write `out_json` (when given) and
-    return the same dict (see `format_table` for the printed form)."""
+def run_endurance(cfg: EnduranceConfig, out_json: str | Path, jobs: int = 1) -> dict:
+    """Drive, localize and score everything `cfg` asks for with `jobs` worker processes (1: in this
+    process) and write `out_json`, also after every drive; return the same dict (`format_table`
+    prints it). Each finished drive is kept as a record in `records_dir(out_json)`: a run that was
+    stopped goes on where it stopped when started again with the same configuration."""
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or not 1 <= jobs <= 16:
+        raise BadInputError(f"jobs must be an integer within 1..16 (worker processes), got {jobs!r}")
     from tqdm import tqdm
 
-    from radar_lidar_loc.mapping.store import MapStore
     from radar_lidar_loc.nn.weights import set_threads
-    from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer
-    from radar_lidar_loc.sim.samples import SampleGenerator
-    from radar_lidar_loc.tracking.localizer import Localizer, make_embedder
 
-    t_start = time.perf_counter()
-    started = datetime.datetime.now(datetime.timezone.utc)
-    load_before = os.getloadavg()
-    set_threads()
-    drives = plan_drives(cfg)
-    total_km = sum(length for _, length in drives) / 1e3
-    result: dict = {"benchmark": "endurance", "complete": False, "started_utc": started.isoformat(timespec="seconds"),
-                    "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                                "torch_threads": os.environ.get("RLL_TORCH_THREADS", "1"),
-                                "load_average_at_start": [round(x, 2) for x in load_before]},
-                    "config": _plain(asdict(cfg)), "maps": [], "drives": [], "segments": [], "losses": []}
-    frames_by_world: dict[str, list[DriveFrames]] = {}
+    run = {"t_start": time.perf_counter(), "started_utc": _now(), "load": os.getloadavg(), "jobs": jobs}
+    directory = records_dir(out_json)
+    _open_records(directory, cfg)
+    tasks = drive_tasks(cfg)
+    pending = [t for t in tasks if not (directory / f"{t.name}.json").is_file()]
+    total_km = sum(t.length_m for t in tasks) / 1e3
     bar = tqdm(total=round(total_km, 3), unit="km", desc="endurance", disable=not cfg.progress, mininterval=1.0,
                bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} km [{elapsed}<{remaining}{postfix}]")
+    bar.update(round(total_km - sum(t.length_m for t in pending) / 1e3, 3))
     try:
-        for world_name in dict.fromkeys(cfg.worlds):  # each world once, its drives together
-            lengths = [length for w, length in drives if w == world_name]
-            if not lengths:
-                continue
-            tw = time.perf_counter()
-            world = _world(world_name, cfg)
-            gen = SampleGenerator(world.preset, cfg.seed, world=world)
-            tour = map_tour(world, cfg)
-            map_dir, map_account = build_town_map(gen, tour, cfg)
-            store = MapStore(map_dir)
-            tg = time.perf_counter()
-            gl = GlobalLocalizer(store, weights=cfg.global_weights or None)
-            map_account.update(map_dir=str(map_dir), global_localizer_load_s=round(time.perf_counter() - tg, 1),
-                               keyframes_in_database=len(gl), world_setup_s=round(time.perf_counter() - tw, 1))
-            result["maps"].append(map_account)
-            lcfg = cfg.localizer
-            embedder = make_embedder(lcfg) if lcfg.method != "odometry_only" else None
-            loc = Localizer(store, lcfg, gl, base_to_radar=gen.base_to_radar, embedder=embedder)
-            loc.warm_up()
-            for i, length in enumerate(lengths):
-                day = i + 1
-                nodes = query_nodes(world, tour, day, length, cfg)
-                frames, account = stream_drive(gen, loc, nodes, day, length, cfg, bar)
-                segments, losses = score_drive(frames, cfg, world_name, day)
-                account.update(_totals(frames, cfg, segments, losses))
-                result["drives"].append(account)
-                result["segments"] += segments
-                result["losses"] += losses
-                frames_by_world.setdefault(world_name, []).append(frames)
-                # Written after every drive: a run of hours keeps what it measured if it stops.
-                _finish(result, frames_by_world, t_start, out_json)
-            del gl, loc, store, gen, world  # one world in memory at a time
+        worlds = list(dict.fromkeys(t.world for t in tasks))
+        if jobs == 1:
+            set_threads()
+            for w in worlds:
+                prepare_map(w, cfg, directory)
+            work_on_drives(cfg, directory, 0, bar,
+                           on_record=lambda _: _aggregate(cfg, directory, tasks, run, out_json))
+        else:
+            _run_workers([["map", w] for w in worlds], jobs, directory, cfg, tasks, run, out_json, bar)
+            _run_workers([["drives", "--start", str(round(k * len(tasks) / jobs))] for k in range(jobs)], jobs,
+                         directory, cfg, tasks, run, out_json, bar)
     finally:
         bar.close()
-    result["complete"] = True
-    return _finish(result, frames_by_world, t_start, out_json)
+    return _aggregate(cfg, directory, tasks, run, out_json)
 
 
-def _finish(result: dict, frames_by_world: dict[str, list[DriveFrames]], t_start: float,
-            out_json: str | Path | None) -> dict:
-    """Totals (overall and per world) into `result`, which is written to `out_json` when given."""
+def _now() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+
+
+def _open_records(directory: Path, cfg: EnduranceConfig) -> None:
+    """Make `directory` the records of `cfg`'s run: new, or one of the same configuration (its
+    drives are kept); claims left by a stopped run are cleared."""
+    directory.mkdir(parents=True, exist_ok=True)
+    key, meta_file = config_key(cfg), directory / "config.json"
+    meta = _read_json(meta_file)
+    if meta is not None and meta.get("config_key") != key:
+        raise BadInputError(f"{directory} holds the drives of a run with another configuration: delete it, or "
+                            f"pass another --out to keep both")
+    _write_json(meta_file, {"config_key": key, "config": _plain(asdict(cfg))})
+    for claim in directory.glob("*.claim"):
+        claim.unlink()
+
+
+def load_config_record(directory: Path) -> EnduranceConfig:
+    """The configuration `_open_records` wrote into `directory` (how a worker process gets it)."""
+    from radar_lidar_loc.config import load_config
+
+    meta = _read_json(directory / "config.json")
+    if meta is None:
+        raise BadInputError(f"{directory} has no config.json: it is not the records folder of an endurance run")
+    return load_config(EnduranceConfig, {**meta["config"], "progress": False})
+
+
+def _run_workers(commands: list[list[str]], jobs: int, directory: Path, cfg: EnduranceConfig,
+                 tasks: list[DriveTask], run: dict, out_json: str | Path, bar) -> None:
+    """Run `radar_lidar_loc.evaluation.endurance_worker` with each of `commands`, at most `jobs` at
+    a time, each with one torch thread (two cores, two workers); rewrite `out_json` as records come."""
+    import subprocess
+    import sys
+
+    env = {**os.environ, "RLL_TORCH_THREADS": "1"}
+    waiting, running, seen = list(commands), [], {p.name for p in directory.glob("*-day*.json")}
+    try:
+        while waiting or running:
+            while waiting and len(running) < jobs:
+                args = waiting.pop(0)
+                log = directory / f"worker-{'-'.join(args)}.log"
+                with open(log, "ab") as fh:
+                    proc = subprocess.Popen([sys.executable, "-m", "radar_lidar_loc.evaluation.endurance_worker",
+                                             *args, "--dir", str(directory)], stdout=fh, stderr=subprocess.STDOUT,
+                                            env=env)
+                running.append((proc, log))
+            time.sleep(2.0)
+            for proc, log in list(running):
+                if proc.poll() is None:
+                    continue
+                running.remove((proc, log))
+                if proc.returncode != 0:
+                    tail = log.read_text(errors="replace").strip().splitlines()[-1:] or ["(no output)"]
+                    raise RllError(f"endurance worker '{' '.join(proc.args[3:-2])}' exited with {proc.returncode}: "
+                                   f"{tail[0]} (log: {log}); run again to go on from the drives already done")
+            new = {p.name for p in directory.glob("*-day*.json")} - seen
+            if new:
+                seen |= new
+                result = _aggregate(cfg, directory, tasks, run, out_json)
+                bar.n = round(result["totals"]["km_planned_done"], 3)
+                bar.refresh()
+    finally:
+        for proc, _ in running:
+            proc.terminate()
+        for proc, _ in running:
+            proc.wait(timeout=30)
+
+
+def _aggregate(cfg: EnduranceConfig, directory: Path, tasks: list[DriveTask], run: dict,
+               out_json: str | Path) -> dict:
+    """The run's result from the drive records in `directory` (in task order), written to `out_json`."""
+    records = [r for t in tasks if (r := _read_json(directory / f"{t.name}.json")) is not None]
+    frames_by_world: dict[str, list[DriveFrames]] = {}
+    for r in records:
+        frames_by_world.setdefault(r["world"], []).append(frames_from_json(r["frames"]))
+    maps = []
+    for w in dict.fromkeys(t.world for t in tasks):
+        account = _read_json(directory / f"map-{w}.json")
+        if account is None:
+            continue
+        first = next((r for r in records if r["world"] == w), None)
+        maps.append({**account, **(first["world_setup"] if first else {})})
+    result = {
+        "benchmark": "endurance", "complete": len(records) == len(tasks),
+        "started_utc": run["started_utc"], "updated_utc": _now(),
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "jobs": run["jobs"],
+                    "torch_threads": "1" if run["jobs"] > 1 else os.environ.get("RLL_TORCH_THREADS", "1"),
+                    "load_average_at_start": [round(x, 2) for x in run["load"]],
+                    "load_average_now": [round(x, 2) for x in os.getloadavg()]},
+        "config": _plain(asdict(cfg)), "config_key": config_key(cfg), "records": str(directory),
+        "drives_from_earlier_runs": sum(r["finished_utc"] < run["started_utc"] for r in records),
+        "commits": sorted({r["commit"] for r in records}),
+        "maps": maps, "drives": [r["account"] for r in records],
+        "segments": [s for r in records for s in r["segments"]], "losses": [x for r in records for x in r["losses"]],
+    }
     everything = [f for fs in frames_by_world.values() for f in fs]
-    result["totals"] = _totals_all(result["drives"], result["maps"], everything)
-    t = result["totals"]
+    t = result["totals"] = _totals_all(result["drives"], maps, everything)
     t["segments"] = len(result["segments"])
-    t["wall_s"] = round(time.perf_counter() - t_start, 1)
+    t["km_planned_done"] = round(sum(r["length_m"] for r in records) / 1e3, 3)
+    t["wall_s"] = round(time.perf_counter() - run["t_start"], 1)  # this run's (a resumed run: since it resumed)
     t["wall_s_per_km_query"] = round(t["query_wall_s"] / t["km_driven"], 1) if t["km_driven"] > 0 else None
-    result["per_world"] = {w: _totals_all([d for d in result["drives"] if d["world"] == w],
-                                          [m for m in result["maps"] if m["world"] == w], fs)
+    result["per_world"] = {w: _totals_all([r["account"] for r in records if r["world"] == w],
+                                          [m for m in maps if m["world"] == w], fs)
                            for w, fs in frames_by_world.items()}
-    result["machine"]["load_average_at_end"] = [round(x, 2) for x in os.getloadavg()]
-    if out_json is not None:
-        out = Path(out_json)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(json.dumps(_json_safe(result), indent=2, allow_nan=False))
-        os.replace(tmp, out)
+    _write_json(Path(out_json), result)
     return result
 
 
