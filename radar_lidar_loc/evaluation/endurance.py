@@ -504,14 +504,15 @@ class _WorldRun:
         self.setup["world_setup_s"] = round(time.perf_counter() - tw, 1)
 
 
-def run_drive(wr: _WorldRun, task: DriveTask, cfg: EnduranceConfig, bar=None) -> dict:
-    """Drive `task` in `wr`'s world and score it -> its record (plain JSON values)."""
+def run_drive(wr: _WorldRun, task: DriveTask, cfg: EnduranceConfig, commit: str, bar=None) -> dict:
+    """Drive `task` in `wr`'s world and score it -> its record (plain JSON values); `commit` is the
+    code the worker started with (`git_commit()` then: the checkout may move on during a run)."""
     nodes = query_nodes(wr.world, wr.tour, task.day, task.length_m, cfg)
     frames, account = stream_drive(wr.gen, wr.localizer, nodes, task.day, task.length_m, cfg, bar)
     segments, losses = score_drive(frames, cfg, task.world, task.day)
     account.update(_totals(frames, cfg, segments, losses))
     return {"config_key": config_key(cfg), "world": task.world, "day": task.day, "length_m": task.length_m,
-            "commit": git_commit(), "finished_utc": _now(), "world_setup": wr.setup, "account": account,
+            "commit": commit, "finished_utc": _now(), "world_setup": wr.setup, "account": account,
             "segments": segments, "losses": losses, "frames": frames_to_json(frames)}
 
 
@@ -520,7 +521,7 @@ def work_on_drives(cfg: EnduranceConfig, directory: Path, start: int = 0, bar=No
     claimed, going round the task list from index `start` (two workers start apart, so each keeps
     to its worlds). A drive is claimed by creating `<name>.claim` exclusively, and its record is
     written atomically to `<name>.json`; `on_record(record)` is called after each."""
-    tasks = drive_tasks(cfg)
+    tasks, commit = drive_tasks(cfg), git_commit()
     wr: _WorldRun | None = None
     for i in range(len(tasks)):
         task = tasks[(start + i) % len(tasks)]
@@ -534,7 +535,7 @@ def work_on_drives(cfg: EnduranceConfig, directory: Path, start: int = 0, bar=No
         if wr is None or wr.name != task.world:
             wr = None  # one world in memory at a time
             wr = _WorldRun(task.world, cfg)
-        record = run_drive(wr, task, cfg, bar)
+        record = run_drive(wr, task, cfg, commit, bar)
         _write_json(record_file, record)
         claim.unlink(missing_ok=True)
         if on_record is not None:
