@@ -47,3 +47,8 @@ tracker:
     localizer.matcher.rotation_step_deg: 1.5
     localizer.matcher.rotation_steps: 4     # +-6 deg
     localizer.filter.gate_probability: 0.999
+    localizer.radar_odometry.enabled: true          # scans without /odom: predicted by matching the previous scan
+    localizer.radar_odometry.min_confidence: 0.1    #   a pair below this predicts with constant velocity instead
+    localizer.radar_odometry.max_gap_s: 1.0         #   scans further apart are not paired
+    localizer.radar_odometry.noise_floor_m: 0.05    #   per-pair std added to the match's (m, deg)
+    localizer.radar_odometry.noise_floor_deg: 0.1

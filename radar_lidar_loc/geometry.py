@@ -83,6 +83,19 @@ class Pose2:
         return math.hypot(self.x - other.x, self.y - other.y)
 
 
+def rot3(yaw: float) -> np.ndarray:
+    """3x3 rotation of (x, y, yaw) vectors by `yaw` (rad): (x, y) rotated, yaw unchanged. Carries
+    a covariance on (x, y, yaw) from a frame rotated by `yaw` into its parent."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def compose_jacobian_left(a: Pose2, b: Pose2) -> np.ndarray:
+    """d(a @ b)/da (3x3) on (x, y, yaw)."""
+    c, s = math.cos(a.yaw), math.sin(a.yaw)
+    return np.array([[1.0, 0.0, -s * b.x - c * b.y], [0.0, 1.0, c * b.x - s * b.y], [0.0, 0.0, 1.0]])
+
+
 def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
     """Quaternion (x, y, z, w) of a rotation by yaw (rad) about +z."""
     return (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))

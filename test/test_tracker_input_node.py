@@ -18,7 +18,12 @@ def _last_tracker_status(path):
 
 
 def test_tracker_counts_good_and_rejects_bad_scans(tmp_path, ros_env, processes):
-    tracker = processes.python(["-m", "radar_lidar_loc.ros.tracker_node"], ros_env)
+    # Every message sent must be counted. Radar odometry (the motion prior of scans without /odom;
+    # none is sent here) matches each scan with the one before, so on a loaded machine the one-deep
+    # radar queue would supersede some scans before they are counted: it is off here (its tests:
+    # test_radar_odometry.py and the live real-data test).
+    tracker = processes.python(["-m", "radar_lidar_loc.ros.tracker_node", "--ros-args",
+                                "-p", "localizer.radar_odometry.enabled:=false"], ros_env)
     diag_out = tmp_path / "diag.jsonl"
     # Stop listening once the tracker has counted all 6 bad messages.
     listener = processes.python([str(TOOLS / "echo.py"), "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray",

@@ -1,9 +1,11 @@
 """`rll eval radar-odometry FOLDER --gt CSV --json FILE`: the tracking matcher radar-to-radar.
 
 Each scan of FOLDER (Oxford polar PNGs named `<unix_us>.png`, in FOLDER or FOLDER/radar) is
-matched against the previous one: the previous scan's BEV (`anchor_px` wide) is the 'map', the
-prediction is the previous pair's motion (constant velocity; zero for the first pair), both scans
-are de-skewed with that velocity. The estimate is the later scan's radar pose in the earlier
+matched against the previous one by the `Localizer`'s own radar odometry
+(`tracking.radar_odometry`: the motion prior of scans without wheel odometry): the previous scan's
+BEV (`anchor_px` wide) is the 'map', the prediction is the previous pair's motion (constant
+velocity; zero for the first pair), both scans are de-skewed with that velocity (and matched again
+with the estimate's when it differs). The estimate is the later scan's radar pose in the earlier
 scan's frame, compared with the Oxford ground-truth radar odometry.
 
 Oxford ground-truth convention (established from the sample in ../shared: the vehicle drives
@@ -62,11 +64,9 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from radar_lidar_loc.evaluation.metrics import relative_motion
-    from radar_lidar_loc.geometry import Pose2, wrap_angle
+    from radar_lidar_loc.geometry import wrap_angle
     from radar_lidar_loc.radar import PolarScan
-    from radar_lidar_loc.tracking.bev import radar_bev
-    from radar_lidar_loc.tracking.localizer import LocalizerConfig, make_embedder
-    from radar_lidar_loc.tracking.matcher import Matcher
+    from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig
 
     if args.json.exists() and not args.force:
         raise BadInputError(f"{args.json} exists: pass --force to overwrite it")
@@ -81,30 +81,19 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise BadInputError(f"radar PNG names must be <unix_us>.png: {exc}") from exc
     gt = read_oxford_gt(args.gt)
-    cfg = LocalizerConfig(method=args.method, weights=str(args.weights) if args.weights else "")
-    mcfg = cfg.matcher
-    matcher = Matcher(make_embedder(cfg), mcfg)
-    res = mcfg.resolution_m
+    cfg = LocalizerConfig(method=args.method, weights=str(args.weights) if args.weights else "",
+                          motion_compensation=not args.no_motion_compensation)
+    # The Localizer's own radar odometry (the motion prior of scans without wheel odometry).
+    loc = Localizer(None, cfg)
+    odo = loc.radar_odometry
     pairs = []
-    prev_scan = PolarScan.from_oxford_png(pngs[0])
-    motion = Pose2()  # previous pair's motion (constant-velocity prediction)
-    dt_prev = 0.25
+    odo.step(stamps[0] * 1000, PolarScan.from_oxford_png(pngs[0]))
     for path, stamp, prev_stamp in zip(pngs[1:], stamps[1:], stamps[:-1], strict=True):
-        scan = PolarScan.from_oxford_png(path)
-        dt = max((stamp - prev_stamp) * 1e-6, 1e-3)
-        predicted = Pose2(motion.x * dt / dt_prev, motion.y * dt / dt_prev, motion.yaw * dt / dt_prev)
-        vel = None if args.no_motion_compensation else (predicted.x / dt, predicted.y / dt, predicted.yaw / dt)
-        est = predicted
-        # Two passes: the first pair has no velocity yet; re-match once with the estimate's own velocity.
-        for _ in range(2 if vel is not None else 1):
-            # Doppler as the localizer does it (undone unless the net was trained with it left in).
-            beta = cfg.doppler_beta_s if vel is not None and matcher.embedder.doppler_corrected else 0.0
-            matcher.set_map(radar_bev(prev_scan, res, mcfg.anchor_px, vel, beta), Pose2())
-            m = matcher.match(radar_bev(scan, res, mcfg.radar_px, vel, beta), predicted)
-            est = m.pose
-            if vel is None:
-                break
-            vel = (est.x / dt, est.y / dt, est.yaw / dt)
+        increment = odo.step(stamp * 1000, PolarScan.from_oxford_png(path))
+        if odo.last_match is None:
+            raise BadInputError(f"scans {prev_stamp} and {stamp} are more than {odo.cfg.max_gap_s} s apart: "
+                                f"not consecutive scans")
+        est = odo.last_match.pose  # the radar's motion (Oxford: base_link is the radar)
         entry = {"from": prev_stamp, "to": stamp}
         truth = gt.get((prev_stamp, stamp))
         if truth is not None:
@@ -116,8 +105,9 @@ def run(args: argparse.Namespace) -> int:
             entry["error_translation_m"] = None
             entry["error_rotation_deg"] = None
         entry["estimate"] = [round(v, 5) for v in est.as_array().tolist()]
+        entry.update(confidence=round(odo.last_match.confidence, 4), passes=odo.last_passes,
+                     used=increment is not None)  # used: strong enough to be the Localizer's prior
         pairs.append(entry)
-        motion, dt_prev, prev_scan = est, dt, scan
     scored = [p for p in pairs if p["error_translation_m"] is not None]
     if not scored:
         raise BadInputError(f"no pair of consecutive scans in {folder} appears in {args.gt}")
@@ -125,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
               "median_translation_error_m": round(float(np.median([p["error_translation_m"] for p in scored])), 4),
               "median_rotation_error_deg": round(float(np.median([p["error_rotation_deg"] for p in scored])), 4),
               "method": args.method, "motion_compensation": not args.no_motion_compensation,
-              "matcher": dataclasses.asdict(mcfg)}
+              "matcher": dataclasses.asdict(cfg.matcher), "radar_odometry": dataclasses.asdict(odo.cfg)}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.json.with_name(args.json.name + ".tmp")
     tmp.write_text(json.dumps(result, indent=2))

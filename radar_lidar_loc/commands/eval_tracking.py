@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     main = args.methods[0]
     # Baselines start when the main method starts, from its initial pose; then they relocalize
     # through the same global localizer as the main method.
-    records = {m: {"stamp": [], "pose": [], "gt": [], "ms": [], "lost": 0} for m in args.methods}
+    records = {m: {"stamp": [], "pose": [], "gt": [], "ms": [], "lost": 0, "priors": {}} for m in args.methods}
     gt_stamps, gt_poses = [], []
     n_frames = 0
     total = len(session) if args.max_frames <= 0 else min(len(session), args.max_frames)
@@ -120,6 +120,8 @@ def run(args: argparse.Namespace) -> int:
             rec["gt"].append(frame.gt.as_array())
             rec["ms"].append(res.runtime_ms)
             rec["lost"] += int(res.status == "lost")
+            if res.motion_prior:
+                rec["priors"][res.motion_prior] = rec["priors"].get(res.motion_prior, 0) + 1
     if not gt_poses:
         raise BadInputError(f"{args.query} has no radar frames with ground truth: cannot evaluate")
     gt_arr = np.asarray(gt_poses)
@@ -147,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
             "max_translation_error_m": round(float(et.max()), 4) if len(et) else float("nan"),
             "lost_frames": int(rec["lost"]), "relocalizations": int(loc.relocalizations),
             "runtime_ms": runtime_summary(rec["ms"]),
+            "motion_priors": dict(sorted(rec["priors"].items())),  # what predicted the scans (frames)
         }
         on = np.array([int(t) in on_map_stamps for t in rec["stamp"]], dtype=bool)
         result["methods"][m]["on_map"] = {"frames": int(on.sum()), "rmse_translation_m": round(rmse(et[on]), 4),

@@ -47,7 +47,9 @@ class LiveRunConfig:
     of the drive; cpu_hogs: CPU-bound processes beside the nodes; kill_map_server_at_s: wall s after
     the replay starts to SIGKILL map_server (None = never), restarted map_server_down_s later;
     rss_period_s: how often resident memory is sampled (wall s); node_args: extra `--ros-args`
-    for the tracker (e.g. `-p key:=value`)."""
+    for the tracker (e.g. `-p key:=value`); initial_pose: the replay gives `/initialpose` at the
+    first scan's ground truth; global_localizer: start the global_localizer node (False: the
+    tracker starts from `initial_pose` alone)."""
 
     rate: float = 1.0
     loops: int = 1
@@ -57,6 +59,8 @@ class LiveRunConfig:
     map_server_down_s: float = 10.0
     rss_period_s: float = 5.0
     node_args: list[str] = field(default_factory=list)
+    initial_pose: bool = False
+    global_localizer: bool = True
     domain_id: int | None = None  # ROS_DOMAIN_ID of the run (None: the caller's, else a random one)
 
 
@@ -86,20 +90,23 @@ def run_live(session: Path, map_dir: Path, out_dir: Path, cfg: LiveRunConfig) ->
     args = {"map_server": ["--ros-args", *sim_time, "-p", f"map_dir:={map_dir}"],
             "global_localizer": ["--ros-args", *sim_time, "-p", f"map_dir:={map_dir}", *extrinsic],
             "tracker": ["--ros-args", *sim_time, *extrinsic, *cfg.node_args]}
-    modules = {n: f"radar_lidar_loc.ros.{n}_node" for n in NODES}
+    nodes = [n for n in NODES if cfg.global_localizer or n != "global_localizer"]
+    modules = {n: f"radar_lidar_loc.ros.{n}_node" for n in nodes}
     replay_json = out_dir / "replay.json"
-    rss: dict[str, list[tuple[float, float]]] = {n: [] for n in NODES}
+    rss: dict[str, list[tuple[float, float]]] = {n: [] for n in nodes}
     events: list[str] = []
     with ProcessGroup(out_dir / "logs", ros_environment(cfg.domain_id)) as group:
-        for n in NODES:
+        for n in nodes:
             group.start_module(n, modules[n], args[n])
-        for n in NODES:
+        for n in nodes:
             group.wait_for_log(n, READY[n], timeout_s=180)
         for k in range(cfg.cpu_hogs):
             group.start(f"cpu_hog{k}", [sys.executable, "-c", "while True: pass"])
         replay_args = [str(session), str(replay_json), "--rate", str(cfg.rate), "--loops", str(cfg.loops)]
         if cfg.kidnap is not None:
             replay_args += ["--kidnap", str(cfg.kidnap[0]), str(cfg.kidnap[1])]
+        if cfg.initial_pose:
+            replay_args.append("--initial-pose")
         t0 = time.monotonic()
         replay = group.start_module("fault_replay", "radar_lidar_loc.ros.fault_replay", replay_args)
         killed_at = restarted = None
@@ -107,7 +114,7 @@ def run_live(session: Path, map_dir: Path, out_dir: Path, cfg: LiveRunConfig) ->
         while replay.poll() is None:
             now = time.monotonic()
             if now >= next_rss:
-                for n in NODES:
+                for n in nodes:
                     if n in group.procs and group.procs[n].poll() is None and (m := rss_mb(group.procs[n].pid)):
                         rss[n].append((round(now - t0, 1), round(m, 1)))
                 next_rss = now + cfg.rss_period_s
@@ -120,14 +127,14 @@ def run_live(session: Path, map_dir: Path, out_dir: Path, cfg: LiveRunConfig) ->
                 group.start_module("map_server", modules["map_server"], args["map_server"])
                 restarted = now - t0
                 events.append(f"map_server restarted at {restarted:.1f} s")
-            for n in ("global_localizer", "tracker"):
+            for n in nodes[1:]:  # the map server may be down on purpose
                 if group.procs[n].poll() is not None:
                     raise RllError(f"{n} died with code {group.procs[n].returncode} during the run; see "
                                    f"{out_dir / 'logs' / (n + '.log')}")
             time.sleep(0.2)
         if replay.returncode != 0:
             raise RllError(f"fault_replay failed ({replay.returncode}); see {out_dir / 'logs' / 'fault_replay.log'}")
-        alive = {n: group.procs[n].poll() is None for n in NODES}
+        alive = {n: group.procs[n].poll() is None for n in nodes}
     recording = json.loads(replay_json.read_text())
     figures = score_live(recording, cfg)
     figures.update({"alive_at_end": alive, "rss_mb": rss, "rss_growth": rss_growth(rss), "events": events,

@@ -1,16 +1,19 @@
 """Replays a session into the live nodes with faults injected, and records what they answer.
 
 usage: python -m radar_lidar_loc.ros.fault_replay SESSION OUT.json [--rate R] [--loops N]
-           [--kidnap AT_S SKIP_S] [--wait-for-subscribers S] [--ros-args ...]
+           [--kidnap AT_S SKIP_S] [--initial-pose] [--wait-for-subscribers S] [--ros-args ...]
 
 Publishes `/clock` (100 Hz of wall time, like `player --clock`), `/radar/polar` (best effort, as a
-driver) and `/odom` (reliable) of the session on a timeline that can hold faults:
+driver) and `/odom` (reliable; only when the session has odometry) of the session on a timeline
+that can hold faults:
 
 - `--kidnap AT_S SKIP_S`: at AT_S seconds into the drive the radar jumps SKIP_S seconds ahead
   along it (the vehicle is somewhere else at once) while stamps and wheel odometry go on without a
   jump: the odometry after the jump is the recorded one moved so that it continues where it was.
 - `--loops N`: the session N times over; each new loop starts at the recorded stamps again (time
   jumps back, as a looping bag does).
+- `--initial-pose`: before the first scan, `/initialpose` (frame `map`) at the ground truth of the
+  first scan with a 0.5 m / 1 deg standard deviation, as a user gives it in rviz.
 
 It records every `/radar_pose` with the ground truth of the scan it answers (the recorded pose of
 the scan that was sent with that stamp), and the tracker's `/diagnostics` status changes, and
@@ -38,11 +41,18 @@ from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import Image
 
-from radar_lidar_loc.datasets.session import TOPIC_RADAR, Session
+from radar_lidar_loc.datasets.session import TOPIC_ODOM, TOPIC_RADAR, Session
 from radar_lidar_loc.errors import BadInputError, RllError
 from radar_lidar_loc.geometry import Pose2, interpolate_poses, yaw_to_quaternion
 from radar_lidar_loc.launching import use_large_message_profile
-from radar_lidar_loc.ros.common import ns_to_stamp, pose_from_msg, reliable_qos, sensor_qos, stamp_to_ns
+from radar_lidar_loc.ros.common import (
+    ns_to_stamp,
+    pose_from_msg,
+    pose_to_msg,
+    reliable_qos,
+    sensor_qos,
+    stamp_to_ns,
+)
 
 CLOCK_PERIOD_S = 0.01
 
@@ -59,11 +69,16 @@ class Event:
 
 def build_timeline(session: Session, kidnap: tuple[float, float] | None) -> list[Event]:
     """The events of one loop in time order (module docstring); kidnap = (at s, skip s) or None."""
-    od_t, od_p, _ = session.odometry()
     radar = [(int(ts), raw) for _, _, ts, raw in session.raw_messages([TOPIC_RADAR])]
     if not radar:
         raise BadInputError(f"{session.path} has no radar scans to replay")
-    t0 = min(radar[0][0], int(od_t[0]))
+    if session.has(TOPIC_ODOM):
+        od_t, od_p, _ = session.odometry()
+    elif kidnap is not None:
+        raise BadInputError(f"--kidnap needs wheel odometry (it continues across the jump): {session.path} has none")
+    else:
+        od_t, od_p = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    t0 = min(radar[0][0], int(od_t[0])) if len(od_t) else radar[0][0]
     cut = skip_ns = None
     if kidnap is not None:
         at_s, skip_s = kidnap
@@ -112,6 +127,7 @@ class FaultReplay:
         self.node, self.session, self.events, self.rate = node, session, events, rate
         self.radar_pub = node.create_publisher(Image, "/radar/polar", sensor_qos())
         self.odom_pub = node.create_publisher(Odometry, "/odom", reliable_qos(50))
+        self.initialpose_pub = node.create_publisher(PoseWithCovarianceStamped, "/initialpose", reliable_qos(5))
         self.clock_pub = node.create_publisher(Clock, "/clock", reliable_qos(1))
         self._clock = Clock()
         self.lock = threading.Lock()
@@ -197,6 +213,23 @@ class FaultReplay:
         while time.monotonic() < end and self.radar_pub.get_subscription_count() < 1:
             time.sleep(0.05)
 
+    def send_initial_pose(self, timeout_s: float) -> Pose2:
+        """/initialpose at the first scan's ground truth (0.5 m, 1 deg std), once the tracker
+        listens -> the pose sent."""
+        first = next(ev for ev in self.events if ev.kind == "radar")
+        gt_t, gt_p = self.session.ground_truth()
+        if not len(gt_t) or not gt_t[0] <= first.src_ns <= gt_t[-1]:
+            raise BadInputError(f"{self.session.path}: no ground truth at the first scan for --initial-pose")
+        truth = Pose2.from_array(interpolate_poses(gt_t - gt_t[0], gt_p,
+                                                   np.array([first.src_ns - gt_t[0]], dtype=np.float64))[0])
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and self.initialpose_pub.get_subscription_count() < 1:
+            time.sleep(0.05)
+        self._tick(first.stamp_ns)
+        cov = np.diag([0.25, 0.25, math.radians(1.0) ** 2])
+        self.initialpose_pub.publish(pose_to_msg(truth, cov, ns_to_stamp(first.stamp_ns), "map"))
+        return truth
+
     def play(self, loops: int) -> None:
         start = self.events[0].stamp_ns
         for loop in range(loops):
@@ -251,6 +284,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=1.0)
     ap.add_argument("--loops", type=int, default=1)
     ap.add_argument("--kidnap", type=float, nargs=2, metavar=("AT_S", "SKIP_S"))
+    ap.add_argument("--initial-pose", action="store_true",
+                    help="publish /initialpose at the first scan's ground truth before the replay")
     ap.add_argument("--wait-for-subscribers", type=float, default=60.0)
     ap.add_argument("--settle-s", type=float, default=3.0, help="wall s to keep recording after the last message")
     args = ap.parse_args(raw)
@@ -273,6 +308,9 @@ def main(argv: list[str] | None = None) -> int:
         spinner.start()
         replay.wait_for_subscribers(args.wait_for_subscribers)
         time.sleep(1.0)
+        if args.initial_pose:
+            replay.send_initial_pose(args.wait_for_subscribers)
+            time.sleep(1.0)  # the tracker asks map_server for the window around it meanwhile
         replay.play(max(1, args.loops))
         time.sleep(args.settle_s)
         tmp = args.out.with_name(args.out.name + ".tmp")

@@ -11,7 +11,10 @@ Subscribes
   `odom_wait_s` of wall time; a newer scan also ends the wait): the `Localizer` then gets the
   same interpolated odometry as `rll eval tracking` gets from the session reader, never a
   constant-velocity extrapolation from the two newest messages (which was off by up to ~11 deg
-  in turns when the radar callback ran before the queued odometry callbacks).
+  in turns when the radar callback ran before the queued odometry callbacks). Without /odom (none
+  at all, or none near the scan's stamp) the scan is predicted by radar odometry, its motion
+  matched against the previous scan (`tracking.radar_odometry`); the log says when the prior
+  changes, /diagnostics `motion_prior` says which one the last scan had.
 - `/initialpose` (`PoseWithCovarianceStamped`): frame must be `map`, values finite, covariance
   positive definite (an all-zero covariance means "use localizer.initial_std_*"); else rejected.
 - `/global_localization/pose` (`PoseWithCovarianceStamped`, transient_local): the global
@@ -72,9 +75,20 @@ from radar_lidar_loc.ros.common import (
     scan_from_image_msg,
     stamp_to_ns,
 )
-from radar_lidar_loc.tracking.localizer import STATUS_LOST, Localizer, LocalizerConfig
+from radar_lidar_loc.tracking.localizer import (
+    PRIOR_CONSTANT_VELOCITY,
+    PRIOR_RADAR,
+    PRIOR_WHEEL,
+    STATUS_LOST,
+    Localizer,
+    LocalizerConfig,
+)
 from radar_lidar_loc.tracking.map_requests import MapRequestConfig, MapRequester
 from radar_lidar_loc.tracking.occupancy_window import OccupancyGridMap
+
+_PRIOR_TEXT = {PRIOR_WHEEL: "wheel odometry (/odom)",
+               PRIOR_RADAR: "radar odometry (no /odom at the scan's stamp: scan-to-scan radar matching)",
+               PRIOR_CONSTANT_VELOCITY: "constant velocity (no /odom, and the scan did not match the one before)"}
 
 
 @dataclass
@@ -203,7 +217,7 @@ class TrackerNode:
             from radar_lidar_loc.mapping.store import MapStore
 
             map_source = MapStore(self.cfg.map_dir, bad_tiles="unknown")
-        self.global_source = TopicGlobalLocalizer(self.cfg.global_pose_max_age_s, self._odom_at,
+        self.global_source = TopicGlobalLocalizer(self.cfg.global_pose_max_age_s, self._carry_pose_at,
                                                   self.cfg.global_pose_max_carry_s, covers=self._covers)
         # The topic's answers are looked at on every scan (free when there is none); new ones are
         # asked for every `localizer.relocalize_every` scans (`_ask_global_localizer`).
@@ -212,6 +226,7 @@ class TrackerNode:
         self.localizer.warm_up()
         self.map_requester = MapRequester(self.cfg.map_request, self.localizer.map_radius_m())
         self._bad_tiles_reported: set[str] = set()
+        self._motion_prior = ""  # the last scan's (logged when it changes)
         # Odometry history by time, not count: a global pose up to global_pose_max_carry_s old is
         # carried by it whatever the driver's rate.
         self._odom = OdometryHistory(int((self.cfg.global_pose_max_carry_s + 1.0) * 1e9) + ODOM_MAX_GAP_NS)
@@ -322,6 +337,14 @@ class TrackerNode:
         if pose is not None and stamp_ns > self._odom.last_stamp:
             self.diag.count("odom_extrapolated")
         return pose
+
+    def _carry_pose_at(self, stamp_ns: int) -> Pose2 | None:
+        """What carries a global answer between scans: wheel odometry when /odom flows, else the
+        localizer's radar-odometry trail (one source for both ends of a carry, never a mix)."""
+        if len(self._odom):
+            return self._odom_at(stamp_ns)
+        odo = self.localizer.radar_odometry
+        return odo.pose_at(stamp_ns) if odo is not None else None
 
     def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
         try:
@@ -536,6 +559,7 @@ class TrackerNode:
         self._tf.sendTransform(t)
 
     def _report(self, res) -> None:
+        """The scan's outcome in /diagnostics and, at debug level, the log."""
         d = self.diag
         # One line per scan at debug level (`--ros-args --log-level tracker:=debug`).
         self.node.get_logger().debug(
@@ -545,6 +569,12 @@ class TrackerNode:
             f"{res.failures_in_row}, map {'missing' if res.map_missing else 'ok'}, position std "
             f"{math.sqrt(max(res.covariance[0, 0], res.covariance[1, 1])):.2f} m, {res.runtime_ms:.0f} ms")
         d.set("scan_stamp_ns", res.stamp_ns)  # the scan this status is about
+        if res.motion_prior:
+            d.set("motion_prior", res.motion_prior)
+            d.count(f"scans_predicted_by_{res.motion_prior}")
+            if res.motion_prior != self._motion_prior:
+                self.node.get_logger().info(f"tracker: motion prior now {_PRIOR_TEXT[res.motion_prior]}")
+                self._motion_prior = res.motion_prior
         d.set("latency_ms", round(res.runtime_ms, 2))
         d.set("lost_scans", res.lost_scans)
         d.set("relocalizations", res.relocalizations)

@@ -18,7 +18,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
 from radar_lidar_loc.errors import BadInputError
-from radar_lidar_loc.geometry import Pose2, wrap_angle
+from radar_lidar_loc.geometry import Pose2, rot3, wrap_angle
 
 
 @dataclass
@@ -116,12 +116,15 @@ class PoseEKF:
         sy = c.odom_yaw_per_rad * abs(u[2]) + c.odom_yaw_per_m * dist + c.odom_yaw_floor_rad
         if constant_velocity:
             st, sy = st * c.cv_noise_scale, sy * c.cv_noise_scale
-        yaw = float(self.kf.x[2, 0])
-        rot = np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+        rot = rot3(float(self.kf.x[2, 0]))
         return rot @ np.diag([st * st, st * st, sy * sy]) @ rot.T
 
-    def predict(self, u: np.ndarray | Pose2, constant_velocity: bool = False) -> None:
-        """x <- x @ u; P <- F P F' + Q. `u` = (dx m, dy m, dyaw rad) in the current body frame."""
+    def predict(self, u: np.ndarray | Pose2, constant_velocity: bool = False,
+                noise_cov: np.ndarray | None = None) -> None:
+        """x <- x @ u; P <- F P F' + Q. `u` = (dx m, dy m, dyaw rad) in the current body frame.
+
+        `noise_cov`: the increment's own covariance (3x3 over u, body frame; e.g. radar odometry's)
+        instead of the configured odometry noise model."""
         if not self.initialized:
             raise BadInputError("filter not initialized: set an initial pose first")
         u = u.as_array() if isinstance(u, Pose2) else np.asarray(u, dtype=np.float64).reshape(3)
@@ -129,7 +132,14 @@ class PoseEKF:
             raise BadInputError("motion increment contains NaN or infinite values")
         yaw = float(self.kf.x[2, 0])
         self.kf.F = motion_jacobian(yaw, u)
-        self.kf.Q = self.process_noise(u, constant_velocity)
+        if noise_cov is None:
+            self.kf.Q = self.process_noise(u, constant_velocity)
+        else:
+            q = np.asarray(noise_cov, dtype=np.float64)
+            if q.shape != (3, 3) or not np.all(np.isfinite(q)):
+                raise BadInputError(f"motion noise must be a finite 3x3 matrix, got shape {q.shape}")
+            rot = rot3(yaw)
+            self.kf.Q = rot @ (0.5 * (q + q.T)) @ rot.T
         new = (self.pose @ Pose2.from_array(u)).as_array()
         # filterpy's predict() applies F to x (linear); the motion is nonlinear, so set x ourselves
         # and let filterpy propagate the covariance with the Jacobian.

@@ -10,7 +10,10 @@ Per scan (`process`):
 1. Not initialised: ask the global localizer (if any) for a pose; a confident one starts the
    filter, otherwise the result says "waiting for initial pose".
 2. Predict with the odometry increment (`odom` = base_link pose in the odom frame, any origin) or,
-   without odometry, with the constant-velocity model (velocity estimated from the track).
+   for a scan without odometry, with the radar's own motion since the previous scan
+   (`tracking.radar_odometry`, scan-to-scan with the same matcher; `radar_odometry.enabled`), or,
+   when that pair does not match, with the constant-velocity model (velocity from the track).
+   `TrackResult.motion_prior` says which.
 3. Fetch and embed a map window when the prediction leaves the current one.
 4. Match (motion-compensated BEV), gate, update.
 5. Loss of track. A match fails when it is gated out, at the search edge, below `min_confidence`
@@ -62,18 +65,23 @@ import numpy as np
 from scipy.stats import chi2
 
 from radar_lidar_loc.errors import BadInputError
-from radar_lidar_loc.geometry import Pose2, wrap_angle
+from radar_lidar_loc.geometry import Pose2, compose_jacobian_left, rot3, wrap_angle
 from radar_lidar_loc.radar import PolarScan
 from radar_lidar_loc.tracking.bev import radar_bev
 from radar_lidar_loc.tracking.filter import FilterConfig, PoseEKF, UpdateOutcome
 from radar_lidar_loc.tracking.map_agreement import map_agreement, strong_returns
 from radar_lidar_loc.tracking.matcher import LearnedEmbedder, Matcher, MatcherConfig, MatchResult, RawEmbedder
+from radar_lidar_loc.tracking.radar_odometry import RadarIncrement, RadarOdometry, RadarOdometryConfig
 
 METHODS = ("shared_embedding", "handcrafted", "odometry_only")
 
 STATUS_WAITING_POSE = "waiting_for_initial_pose"
 STATUS_TRACKING = "tracking"
 STATUS_LOST = "lost"
+# TrackResult.motion_prior: what predicted the scan.
+PRIOR_WHEEL = "wheel_odometry"
+PRIOR_RADAR = "radar_odometry"
+PRIOR_CONSTANT_VELOCITY = "constant_velocity"
 MIN_BASELINE = 5  # good matches before the confidence baseline is used
 
 
@@ -114,6 +122,7 @@ class LocalizerConfig:
     widen_max_steps: while 3 sigma of the filter's position (yaw) exceeds the matcher's search, the
       scan is also matched from predictions 1.6 search ranges apart, up to this many per side and
       axis (1: a 3 x 3 grid, and +-1.6 x the yaw search); 0 = never.
+    radar_odometry: the motion prior for scans without wheel odometry (`tracking.radar_odometry`).
     map_supersample, map_threshold: map windows are fetched at resolution / map_supersample and
       max-pooled, then cells above map_threshold become 1: the binary "any map cell under the
       pixel" occupancy the net was trained on (the simulator's map windows), from a map store's
@@ -179,6 +188,7 @@ class LocalizerConfig:
     map_threshold: float = 0.2
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
+    radar_odometry: RadarOdometryConfig = field(default_factory=RadarOdometryConfig)
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -247,17 +257,7 @@ class TrackResult:
     loss_reason: str = ""  # why the track is (or was just declared) lost; "" while tracking
     confidence_baseline: float = float("nan")  # running median confidence of good matches
     map_missing: bool = False  # the map source does not cover the scan's surroundings: not matched
-
-
-def _rot3(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def compose_jacobian_left(a: Pose2, b: Pose2) -> np.ndarray:
-    """d(a @ b)/da (3x3)."""
-    c, s = math.cos(a.yaw), math.sin(a.yaw)
-    return np.array([[1.0, 0.0, -s * b.x - c * b.y], [0.0, 1.0, c * b.x - s * b.y], [0.0, 0.0, 1.0]])
+    motion_prior: str = ""  # PRIOR_*: what predicted this scan; "" when it was not predicted (a fix)
 
 
 def binary_window(map_source, pose: Pose2, size_px: int, resolution_m: float, supersample: int = 2,
@@ -306,8 +306,14 @@ class Localizer:
         self.base_to_radar = base_to_radar
         self.ekf = PoseEKF(self.cfg.filter)
         self.matcher: Matcher | None = None
+        self.radar_odometry: RadarOdometry | None = None
         if self.cfg.method != "odometry_only":
             self.matcher = Matcher(embedder if embedder is not None else make_embedder(self.cfg), self.cfg.matcher)
+            if self.cfg.radar_odometry.enabled:
+                # Its own matcher (its window is the previous scan), the same network.
+                self.radar_odometry = RadarOdometry(self.matcher.embedder, self.cfg.matcher, base_to_radar,
+                                                    self.cfg.radar_odometry, self.cfg.motion_compensation,
+                                                    self._doppler_beta())
         self.relocalizations = 0
         self.lost_scans = 0
         self.searched_poses = 0  # predictions the last match was searched from (1 unless widened)
@@ -335,6 +341,8 @@ class Localizer:
         self._probation: tuple[float, list[float]] | None = None
         if self.matcher is not None:
             self.matcher.clear_map()
+        if self.radar_odometry is not None:
+            self.radar_odometry.reset()
 
     def warm_up(self) -> None:
         """Run the matcher's network at each image size it will see, so the first real scan does
@@ -398,13 +406,20 @@ class Localizer:
             self.reset()
         relocalized = False
         prev_pose = self.ekf.pose if self.ekf.initialized else None
+        # Paired with the previous scan whenever odometry is missing, also before the first fix:
+        # the scan after it is then predicted with the motion, not from standstill.
+        increment = (self.radar_odometry.step(stamp_ns, scan)
+                     if odom is None and self.radar_odometry is not None else None)
+        if odom is not None and self.radar_odometry is not None:
+            self.radar_odometry.reset()  # a later scan without odometry pairs with no stale scan
+        prior = ""
         if not self.ekf.initialized:
             if not self._try_global(scan):
                 self._last_stamp_ns = stamp_ns
                 return None
             relocalized = True
         else:
-            self._predict(stamp_ns, odom)
+            prior = self._predict(stamp_ns, odom, increment)
         self._last_odom = odom
         dt = (stamp_ns - self._last_stamp_ns) * 1e-9 if self._last_stamp_ns is not None else 0.0
         self._last_stamp_ns = stamp_ns
@@ -437,7 +452,9 @@ class Localizer:
                 self._since_reloc_try = 0
                 if self._try_global(scan):
                     relocalized = True
-        if odom is None and not relocalized and prev_pose is not None and dt > 0:
+        if relocalized and increment is not None:
+            self._velocity = np.array(increment.velocity)  # the motion is known: not from standstill
+        elif odom is None and increment is None and not relocalized and prev_pose is not None and dt > 0:
             # Constant-velocity model: velocity from the filtered track, lightly smoothed.
             step = prev_pose.inverse() @ self.ekf.pose
             self._velocity = 0.5 * self._velocity + 0.5 * np.array([step.x, step.y, step.yaw]) / dt
@@ -445,7 +462,8 @@ class Localizer:
                            STATUS_LOST if self._lost else STATUS_TRACKING,
                            tuple(float(v) for v in self._velocity), match, update, relocalized, self._failures,
                            self.lost_scans, self.relocalizations, (time.perf_counter() - t0) * 1000.0,
-                           self._loss_reason, self.confidence_baseline, map_missing)
+                           self._loss_reason, self.confidence_baseline, map_missing,
+                           "" if relocalized else prior)
 
     def published_covariance(self) -> np.ndarray:
         """The filter's covariance widened by `failure_doubt_*` per failed match in a row (3x3)."""
@@ -684,21 +702,28 @@ class Localizer:
             match = self.matcher.match(bev, match.pose)
         # Offset covariance -> radar pose (rotate by the predicted yaw) -> base pose (T_r @ E^-1).
         e_inv = self.base_to_radar.inverse()
-        j1 = _rot3(match.pose.yaw - float(match.offset[2]))
+        j1 = rot3(match.pose.yaw - float(match.offset[2]))
         j2 = compose_jacobian_left(match.pose, e_inv)
         r = j2 @ j1 @ match.covariance @ j1.T @ j2.T
         return match, match.pose @ e_inv, r
 
-    def _predict(self, stamp_ns: int, odom: Pose2 | None) -> None:
+    def _predict(self, stamp_ns: int, odom: Pose2 | None, increment: RadarIncrement | None) -> str:
+        """Predict the filter to `stamp_ns` -> the prior used (PRIOR_*)."""
         dt = (stamp_ns - self._last_stamp_ns) * 1e-9 if self._last_stamp_ns is not None else 0.0
         if odom is not None and self._last_odom is not None:
             u = self._last_odom.inverse() @ odom
             if dt > 0:
                 self._velocity = np.array([u.x, u.y, u.yaw]) / dt
             self.ekf.predict(u)
-        else:
-            v = self._velocity
-            self.ekf.predict(np.array([v[0] * dt, v[1] * dt, v[2] * dt]), constant_velocity=True)
+            return PRIOR_WHEEL
+        if odom is None and increment is not None and abs(increment.dt_s - dt) < 1e-6:
+            # The pair spans exactly this prediction (same previous scan): its motion and covariance.
+            self._velocity = np.array(increment.velocity)
+            self.ekf.predict(increment.u, noise_cov=increment.covariance)
+            return PRIOR_RADAR
+        v = self._velocity
+        self.ekf.predict(np.array([v[0] * dt, v[1] * dt, v[2] * dt]), constant_velocity=True)
+        return PRIOR_CONSTANT_VELOCITY
 
     def _doppler_beta(self) -> float:
         """The Doppler constant to undo in this localizer's BEVs: the radar's, unless the matcher's
