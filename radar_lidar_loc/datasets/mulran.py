@@ -18,7 +18,11 @@ orientation is kept); the global offset is stored in session.yaml provenance (`m
 file name of a radar scan is taken as the time of its middle azimuth (MulRan gives one stamp per
 scan); azimuths are evenly spaced over one 4 Hz turn. Range bins: 0.0595238 m (200 m / 3360).
 Extrinsics base_link -> radar / lidar are given by the user (`base_to_radar`, `base_to_lidar`,
-default identity): MulRan publishes its calibration separately.
+default identity): MulRan publishes its calibration separately. The Ouster's height above the
+ground is estimated from its own ground returns (`datasets.ground`; or `lidar_height_m`); the
+radar's is `radar_height_m`, else taken at the Ouster's (no vertical offset is known here).
+Ground truth: every pose of `global_pose.csv` (the sensors outside its span get no pose; the
+summary counts them).
 """
 
 from __future__ import annotations
@@ -31,6 +35,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from radar_lidar_loc.datasets.ground import GroundEstimator, GroundFitConfig, check_height_arg, mount_heights, needs_ground_fit
+from radar_lidar_loc.datasets.odometry_noise import OdometryNoise, simulate_odometry_from_poses
 from radar_lidar_loc.datasets.session import SessionInfo, SessionWriter
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
@@ -136,11 +142,27 @@ def _stamped_files(folder: Path, ext: str, allowed: set[int] | None) -> list[tup
 
 
 def convert(src: str | Path, out: str | Path, storage: str = "mcap", overwrite: bool = False,
-            base_to_radar: Pose2 = Pose2(), base_to_lidar: Pose2 = Pose2(), progress: bool = True) -> dict:
-    """Convert a MulRan sequence folder into a session bag at `out`; returns a summary dict."""
+            base_to_radar: Pose2 = Pose2(), base_to_lidar: Pose2 = Pose2(), progress: bool = True,
+            lidar_height_m: float | None = None, radar_height_m: float | None = None,
+            odometry_noise: OdometryNoise | None = None, ground_fit: GroundFitConfig | None = None) -> dict:
+    """Convert a MulRan sequence folder into a session bag at `out`; returns a summary dict.
+
+    Args:
+        base_to_radar / base_to_lidar: SE(2) poses of the radar / Ouster in base_link (m, rad).
+        lidar_height_m: height of the Ouster above the ground (m); None = estimated from its
+            ground returns (`datasets.ground`). radar_height_m: the radar's; None = taken at the
+            Ouster's height (MulRan's folder holds no vertical extrinsics), stated in session.yaml.
+        odometry_noise: write `/odom` simulated from the ground truth with this error model.
+        ground_fit: parameters of the ground-plane fit.
+
+    The summary holds message counts, the ground-truth file, the heights (the session.yaml
+    fields), the odometry source and how many stamps of each sensor the ground truth covers.
+    """
     src = Path(src)
     if not src.is_dir():
         raise BadInputError(f"MulRan folder {src} does not exist or is not a directory")
+    lidar_height_m = check_height_arg("--lidar-height-m", lidar_height_m)
+    radar_height_m = check_height_arg("--radar-height-m", radar_height_m)
     polar = _first_dir(src, ("sensor_data/radar/polar", "radar/polar", "polar"))
     ouster = _first_dir(src, ("sensor_data/Ouster", "Ouster", "sensor_data/ouster", "ouster"))
     pose_csv = _first_file(src, ("global_pose.csv", "sensor_data/global_pose.csv"))
@@ -153,23 +175,65 @@ def convert(src: str | Path, out: str | Path, storage: str = "mcap", overwrite: 
     lidar_files = _stamped_files(ouster, ".bin", listed.get("ouster")) if ouster else []
     if not radar_files and not lidar_files:
         raise BadInputError(f"{src}: no radar <stamp_ns>.png or Ouster <stamp_ns>.bin files found")
+    if not lidar_files and (lidar_height_m is not None or radar_height_m is not None):
+        raise BadInputError(f"{src} has no Ouster sweeps: --lidar-height-m and --radar-height-m only apply to a "
+                            "session with lidar")
 
     gt = read_global_pose(pose_csv) if pose_csv else None
+    if odometry_noise is not None and gt is None:
+        raise BadInputError(f"--odometry-noise simulates odometry from the ground truth, but {src} has no "
+                            "global_pose.csv")
     origin = gt[1][0, :2].copy() if gt is not None else np.zeros(2)
+    gt_local = None if gt is None else (gt[0], np.column_stack([gt[1][:, :2] - origin, gt[1][:, 2]]))
+    odom_info: dict | None = None
+    sim_odom = None
+    if odometry_noise is not None:
+        stamps, first = np.unique(gt_local[0], return_index=True)  # one pose per stamp for the steps
+        if len(stamps) < 2:
+            raise BadInputError(f"--odometry-noise: {pose_csv} has fewer than 2 distinct stamps")
+        sim_odom = simulate_odometry_from_poses(stamps, gt_local[1][first], odometry_noise,
+                                                1.0 / MULRAN_RADAR.rotation_hz)
+        odom_info = {"source": "simulated", "simulated": True, "from": f"relative motions of {pose_csv.name}",
+                     "model": "wheel-like: scale on translation, constant yaw bias and Gaussian noise per radar "
+                              "scan period (radar_lidar_loc.datasets.odometry_noise)",
+                     "parameters": odometry_noise.to_dict()}
+    # The points stay in the Ouster's frame: its height is mount_z_m; the radar's vertical offset is unknown.
+    sensors: dict[str, np.ndarray | None] = {"ouster": np.zeros(3), "radar": None}
+    estimator = None
+    if lidar_files and needs_ground_fit(sensors, "ouster", lidar_height_m, radar_height_m):
+        estimator = GroundEstimator(len(lidar_files), ground_fit)
     info = SessionInfo(
         radar=MULRAN_RADAR, base_to_radar=base_to_radar, base_to_lidar=base_to_lidar,
         lidar={"model": "Ouster OS1-64", "rate_hz": 10.0} if lidar_files else {},
         provenance={"source": "mulran", "dataset": "MulRan", "sequence": src.resolve().name,
-                    "ground_truth": pose_csv.name if pose_csv else None,
+                    "ground_truth": pose_csv.name if pose_csv else None, "odometry": odom_info,
                     "map_origin": [float(origin[0]), float(origin[1])]},
     )
+    heights = None
     with SessionWriter(out, info, storage=storage, overwrite=overwrite) as writer:
-        if gt is not None:
-            for stamp, pose in zip(gt[0], gt[1], strict=True):
-                writer.write_ground_truth(int(stamp), Pose2(pose[0] - origin[0], pose[1] - origin[1], pose[2]))
+        if gt_local is not None:
+            for stamp, pose in zip(gt_local[0], gt_local[1], strict=True):
+                writer.write_ground_truth(int(stamp), Pose2.from_array(pose))
+        if sim_odom is not None:
+            for k in range(len(sim_odom.stamps_ns)):
+                writer.write_odom(int(sim_odom.stamps_ns[k]), Pose2.from_array(sim_odom.poses[k]), sim_odom.twists[k],
+                                  sim_odom.pose_covs[k], sim_odom.twist_covs[k])
         for stamp, path in tqdm(lidar_files, desc="mulran ouster", unit="scan", disable=not progress):
-            writer.write_lidar(stamp, read_ouster_bin(path))
+            points = read_ouster_bin(path)
+            if estimator is not None:
+                estimator.add(points)
+            writer.write_lidar(stamp, points)
+        if lidar_files:
+            heights = mount_heights(sensors, "ouster", "ouster", estimator.finish() if estimator else None,
+                                    lidar_height_m, radar_height_m)
+            info.lidar.update(heights)  # session.yaml is written when the writer closes
         for stamp, path in tqdm(radar_files, desc="mulran radar", unit="scan", disable=not progress):
             writer.write_radar(read_mulran_polar(path, stamp))
         counts = dict(writer.counts)
-    return {"counts": counts, "ground_truth": pose_csv.name if pose_csv else None}
+    covered = {}
+    for name, files in (("radar", radar_files), ("ouster", lidar_files)):
+        s = np.array([t for t, _ in files], dtype=np.int64)
+        n = 0 if gt is None else int(((s >= gt[0][0]) & (s <= gt[0][-1])).sum())
+        covered[name] = [n, len(s)]
+    return {"counts": counts, "ground_truth": pose_csv.name if pose_csv else None, "heights": heights,
+            "odometry": odom_info, "covered_by_ground_truth": covered}

@@ -24,6 +24,15 @@ radar pose, so conversions of any part of a sequence share one map frame.
 `base_link` is the radar frame (base_to_radar = identity); lidar points are transformed into it
 with the extrinsics (full 3D: the Velodynes are tilted) and published in frame `lidar` with
 base_to_lidar = identity. Pose stamps: the CSV's own `source_timestamp` (near the scan's middle).
+Poses are written over the whole span any sensor covers (radar scans and lidar sweeps, 1 s
+margin, one more pose either side), so every sweep of a drive gets a pose.
+
+Mounting heights (session.yaml `lidar.mount_z_m`, `lidar.radar_mount_z_m`, `lidar.ground_normal`):
+a robust plane fit of the Velodyne's ground returns in the radar frame (`datasets.ground`); the
+radar is the points frame's origin, so `mount_z_m` is the radar's height, and the Velodyne's
+follows from the same plane at its extrinsic position. `lidar_height_m` / `radar_height_m`
+override (the other follows from the extrinsics' vertical offset). `odometry_noise` writes a
+simulated wheel-like `/odom` from the ground truth's relative motions (`datasets.odometry_noise`).
 """
 
 from __future__ import annotations
@@ -35,9 +44,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from radar_lidar_loc.datasets.session import TOPIC_GT, TOPIC_ODOM, SessionInfo, SessionWriter
+from radar_lidar_loc.datasets.ground import GroundEstimator, GroundFitConfig, check_height_arg, mount_heights, needs_ground_fit
+from radar_lidar_loc.datasets.odometry_noise import OdometryNoise, simulate_odometry_from_poses
+from radar_lidar_loc.datasets.session import SessionInfo, SessionWriter
 from radar_lidar_loc.errors import BadInputError
-from radar_lidar_loc.geometry import Pose2
+from radar_lidar_loc.geometry import Pose2, body_velocity
 from radar_lidar_loc.radar import PolarScan, RadarParams
 
 OXFORD_RADAR = RadarParams(azimuths=400, range_bins=3768, range_resolution_m=0.0432, encoder_size=5600,
@@ -181,14 +192,28 @@ def _lidar_to_radar(extrinsics: Path, name: str) -> np.ndarray:
 
 
 def convert(src: str | Path, out: str | Path, storage: str = "mcap", overwrite: bool = False,
-            extrinsics: str | Path | None = None, progress: bool = True) -> dict:
+            extrinsics: str | Path | None = None, progress: bool = True, lidar_height_m: float | None = None,
+            radar_height_m: float | None = None, odometry_noise: OdometryNoise | None = None,
+            ground_fit: GroundFitConfig | None = None) -> dict:
     """Convert an Oxford Radar RobotCar sequence folder into a session bag at `out`.
 
-    Returns a summary dict (message counts per topic, ground-truth source).
+    Args:
+        extrinsics: the SDK's extrinsics folder (default SRC/extrinsics), needed with lidar.
+        lidar_height_m / radar_height_m: heights above the ground (m) of the first Velodyne and of
+            the radar; None = estimated from the Velodyne's ground returns (`datasets.ground`).
+            The points are in the radar frame, so session.yaml `lidar.mount_z_m` is the radar's.
+        odometry_noise: write `/odom` simulated from the ground truth with this error model
+            (replaces vo/vo.csv); provenance says so.
+        ground_fit: parameters of the ground-plane fit.
+
+    Returns a summary dict: message counts per topic, ground-truth source, lidars, the mounting
+    heights (`heights`, the session.yaml fields) and the odometry source.
     """
     src = Path(src)
     if not src.is_dir():
         raise BadInputError(f"Oxford folder {src} does not exist or is not a directory")
+    lidar_height_m = check_height_arg("--lidar-height-m", lidar_height_m)
+    radar_height_m = check_height_arg("--radar-height-m", radar_height_m)
     radar_dir = src / "radar"
     if not radar_dir.is_dir():
         raise BadInputError(f"{src} has no radar/ folder: pass an Oxford Radar RobotCar sequence folder "
@@ -207,9 +232,17 @@ def convert(src: str | Path, out: str | Path, storage: str = "mcap", overwrite: 
     elif (src / "gps" / "ins.csv").is_file():
         gt_stamps, gt_poses = read_ins(src / "gps" / "ins.csv")
         gt_source = "gps/ins.csv"
-    odom = read_relative_poses(src / "vo" / "vo.csv") if (src / "vo" / "vo.csv").is_file() else None
+    if odometry_noise is not None and gt_stamps is None:
+        raise BadInputError(f"--odometry-noise simulates odometry from the ground truth, but {src} has neither "
+                            "gt/radar_odometry.csv nor gps/ins.csv")
+    odom = None
+    if odometry_noise is None and (src / "vo" / "vo.csv").is_file():
+        odom = read_relative_poses(src / "vo" / "vo.csv")
 
     lidars = [n for n in ("velodyne_left", "velodyne_right") if (src / n).is_dir()]
+    if not lidars and (lidar_height_m is not None or radar_height_m is not None):
+        raise BadInputError(f"{src} has no Velodyne sweeps (velodyne_left/, velodyne_right/): --lidar-height-m and "
+                            "--radar-height-m only apply to a session with lidar")
     ext_dir = Path(extrinsics) if extrinsics is not None else src / "extrinsics"
     lidar_tf = {}
     if lidars:
@@ -217,60 +250,111 @@ def convert(src: str | Path, out: str | Path, storage: str = "mcap", overwrite: 
             raise BadInputError(f"{src} has Velodyne scans but no extrinsics ({ext_dir}/radar.txt): pass "
                                 "--extrinsics with the Oxford SDK's extrinsics folder")
         lidar_tf = {n: _lidar_to_radar(ext_dir, n) for n in lidars}
+    lidar_stamps = {n: [t for t in _read_timestamps(src / f"{n}.timestamps", src / n, ".bin")
+                        if (src / n / f"{t}.bin").is_file()] for n in lidars}
+    # Heights of the radar (points frame origin) and of the first Velodyne, in the radar frame.
+    sensors = {"radar": np.zeros(3), **{n: lidar_tf[n][:3, 3] for n in lidars}}
+    n_sweeps = sum(len(v) for v in lidar_stamps.values())
+    estimator = None
+    if lidars and n_sweeps and needs_ground_fit(sensors, lidars[0], lidar_height_m, radar_height_m):
+        estimator = GroundEstimator(n_sweeps, ground_fit)
 
-    # Messages are written per topic; each topic's messages are in time order.
-    t_lo = radar_stamps[0] - 1_000_000
-    t_hi = radar_stamps[-1] + 1_000_000
+    # Poses over the whole span any sensor covers (1 s margin: a scan's azimuths run 250 ms past
+    # its file stamp), plus one either side so interpolation reaches the ends.
+    sensor_stamps = radar_stamps + [t for v in lidar_stamps.values() for t in v]
+    t_lo, t_hi = min(sensor_stamps) - 1_000_000, max(sensor_stamps) + 1_000_000
+    gt_span = _span(gt_stamps, t_lo, t_hi) if gt_stamps is not None else slice(0, 0)
+    odom_info: dict | str | None = "vo/vo.csv" if odom else None
+    sim_odom = None
+    if odometry_noise is not None:
+        if gt_span.stop - gt_span.start < 2:
+            raise BadInputError(f"--odometry-noise: the ground truth ({gt_source}) has fewer than 2 poses over the "
+                                "sensors' time span: nothing to simulate odometry from")
+        sim_odom = simulate_odometry_from_poses(gt_stamps[gt_span] * 1000, gt_poses[gt_span], odometry_noise,
+                                                1.0 / OXFORD_RADAR.rotation_hz)
+        odom_info = {"source": "simulated", "simulated": True, "from": f"relative motions of {gt_source}",
+                     "model": "wheel-like: scale on translation, constant yaw bias and Gaussian noise per radar "
+                              "scan period (radar_lidar_loc.datasets.odometry_noise)",
+                     "parameters": odometry_noise.to_dict(),
+                     "replaces": "vo/vo.csv" if (src / "vo" / "vo.csv").is_file() else None}
+
     info = SessionInfo(
         radar=OXFORD_RADAR, base_to_radar=Pose2(), base_to_lidar=Pose2(),
         lidar={"model": "Velodyne HDL-32E", "sensors": lidars,
                "points_frame_note": "points transformed into the radar frame (base_link)"} if lidars else {},
         provenance={"source": "oxford", "dataset": "Oxford Radar RobotCar", "sequence": src.resolve().name,
-                    "ground_truth": gt_source, "odometry": "vo/vo.csv" if odom else None,
+                    "ground_truth": gt_source, "odometry": odom_info,
                     "conventions": "Oxford y right / yaw clockwise converted to REP-103 (x, -y, -yaw)"},
     )
+    heights = None
+    # Messages are written per topic; each topic's messages are in time order.
     with SessionWriter(out, info, storage=storage, overwrite=overwrite) as writer:
         if gt_stamps is not None:
-            _write_poses(writer, TOPIC_GT, gt_stamps, gt_poses, t_lo, t_hi)
+            for k in range(gt_span.start, gt_span.stop):
+                writer.write_ground_truth(int(gt_stamps[k]) * 1000, Pose2.from_array(gt_poses[k]))
         if odom is not None:
-            _write_poses(writer, TOPIC_ODOM, odom[0], odom[1], t_lo, t_hi)
+            _write_chained_odometry(writer, odom[0], odom[1], _span(odom[0], t_lo, t_hi))
+        if sim_odom is not None:
+            for k in range(len(sim_odom.stamps_ns)):
+                writer.write_odom(int(sim_odom.stamps_ns[k]), Pose2.from_array(sim_odom.poses[k]), sim_odom.twists[k],
+                                  sim_odom.pose_covs[k], sim_odom.twist_covs[k])
+        bar = tqdm(total=n_sweeps, desc="oxford lidar", unit="sweep", disable=not progress or not n_sweeps)
         for name in lidars:
-            stamps = [t for t in _read_timestamps(src / f"{name}.timestamps", src / name, ".bin")
-                      if (src / name / f"{t}.bin").is_file()]
             tf = lidar_tf[name]
-            for t in stamps:
+            for t in lidar_stamps[name]:
                 pts = read_velodyne_bin(src / name / f"{t}.bin")
                 xyz = pts[:, :3].astype(np.float64) @ tf[:3, :3].T + tf[:3, 3]
+                if estimator is not None:
+                    estimator.add(xyz)
                 writer.write_lidar(t * 1000, np.column_stack([xyz, pts[:, 3]]).astype(np.float32))
+                bar.update(1)
+        bar.close()
+        if lidars and n_sweeps:
+            heights = mount_heights(sensors, "radar", lidars[0], estimator.finish() if estimator else None,
+                                    lidar_height_m, radar_height_m)
+            heights["mount_heights"]["note"] = ("points are in the radar frame, so mount_z_m (the height of the "
+                                                "lidar frame's origin) is the radar's height")
+            info.lidar.update(heights)  # session.yaml is written when the writer closes
         for t in tqdm(radar_stamps, desc="oxford radar", unit="scan", disable=not progress):
             scan = PolarScan.from_oxford_png(radar_dir / f"{t}.png", OXFORD_RADAR.range_resolution_m,
                                              OXFORD_RADAR.encoder_size)
             writer.write_radar(scan)
         counts = dict(writer.counts)
-    return {"counts": counts, "ground_truth": gt_source, "lidars": lidars}
+    covered = _covered(gt_stamps[gt_span] if gt_stamps is not None else None,
+                       {"radar": radar_stamps, **lidar_stamps})
+    return {"counts": counts, "ground_truth": gt_source, "lidars": lidars, "heights": heights,
+            "odometry": odom_info, "covered_by_ground_truth": covered}
 
 
-def _write_poses(writer: SessionWriter, topic: str, stamps_us: np.ndarray, poses: np.ndarray,
-                 t_lo: int, t_hi: int) -> None:
-    """Poses within [t_lo, t_hi] µs (plus one either side, so interpolation covers the scans)."""
+def _span(stamps_us: np.ndarray, t_lo: int, t_hi: int) -> slice:
+    """Indices of the poses within [t_lo, t_hi] µs plus one either side (empty if none inside)."""
     inside = np.nonzero((stamps_us >= t_lo) & (stamps_us <= t_hi))[0]
     if len(inside) == 0:
-        return
-    lo, hi = max(int(inside[0]) - 1, 0), min(int(inside[-1]) + 2, len(stamps_us))
+        return slice(0, 0)
+    return slice(max(int(inside[0]) - 1, 0), min(int(inside[-1]) + 2, len(stamps_us)))
+
+
+def _covered(gt_stamps_us: np.ndarray | None, sensors: dict[str, list[int]]) -> dict[str, list[int]]:
+    """sensor -> [stamps within the written ground truth's time span, all stamps] (µs)."""
+    out = {}
+    for name, stamps in sensors.items():
+        s = np.asarray(stamps, dtype=np.int64)
+        n = 0 if gt_stamps_us is None or len(gt_stamps_us) == 0 else \
+            int(((s >= gt_stamps_us[0]) & (s <= gt_stamps_us[-1])).sum())
+        out[name] = [n, len(s)]
+    return out
+
+
+def _write_chained_odometry(writer: SessionWriter, stamps_us: np.ndarray, poses: np.ndarray, span: slice) -> None:
+    """A chained relative-motion odometry (vo.csv) as /odom, twist from consecutive poses."""
     prev = None
-    for k in range(lo, hi):
+    for k in range(span.start, span.stop):
         pose = Pose2.from_array(poses[k])
-        stamp_ns = int(stamps_us[k]) * 1000
-        if topic == TOPIC_GT:
-            writer.write_ground_truth(stamp_ns, pose)
-        else:
-            twist = (0.0, 0.0, 0.0)
-            if prev is not None and stamps_us[k] > prev[0]:
-                dt = (stamps_us[k] - prev[0]) * 1e-6
-                rel = Pose2.from_array(prev[1]).inverse() @ pose
-                twist = (rel.x / dt, rel.y / dt, rel.yaw / dt)
-            writer.write_odom(stamp_ns, pose, twist)
-            prev = (stamps_us[k], poses[k])
+        twist = (0.0, 0.0, 0.0)
+        if prev is not None and stamps_us[k] > prev[0]:
+            twist = body_velocity(Pose2.from_array(prev[1]), pose, (stamps_us[k] - prev[0]) * 1e-6)
+        writer.write_odom(int(stamps_us[k]) * 1000, pose, twist)
+        prev = (stamps_us[k], poses[k])
 
 
 __all__ = ["OXFORD_RADAR", "convert", "oxford_rel_to_rep103", "read_extrinsic", "read_ins",

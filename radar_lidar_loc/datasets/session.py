@@ -89,7 +89,10 @@ class SessionInfo:
         base_to_radar: pose of the `radar` frame in `base_link` (x, y metres, yaw radians, REP-103).
         base_to_lidar: pose of the `lidar` frame in `base_link` (same units).
         lidar: free-form description of the lidar, e.g. `{"model": "HDL-32E", "rate_hz": 10,
-            "mount_z_m": 1.8}` (`mount_z_m`: height of the lidar origin above `base_link`).
+            "mount_z_m": 1.8}`. Read by `rll build-map`: `mount_z_m`, the height of the `lidar`
+            frame's origin above the ground under base_link (m); `radar_mount_z_m`, the radar's;
+            `ground_normal`, optional, the ground's unit up normal in the `lidar` frame (heights
+            are then measured along it). Converters add `mount_heights`: how they were found.
         provenance: where the data came from, e.g. `{"source": "simulator", "world": "urban",
             "seed": 1}` or `{"source": "oxford", "sequence": "2019-01-10-14-36-48"}`.
     """

@@ -1,7 +1,8 @@
 """`build_map`: a map store (DESIGN.md contract 2) from a session's lidar scans and ground truth.
 
 Per lidar sweep (streamed, never all in memory): the sweep's points (lidar frame) are lifted to
-heights above the ground (`lidar.mount_z_m` of session.yaml), cut to the height band around the
+heights above the ground (`lidar.mount_z_m` of session.yaml, along `lidar.ground_normal` when the
+converter measured the ground's tilt), cut to the height band around the
 radar's mounting height, moved into the map frame through ground truth @ base_link->lidar, and
 (1) counted into the 0.25 m occupancy tiles (`raster.TileAccumulator`), (2) merged into the
 place-recognition submaps (`submaps.keyframe_submaps`, a keyframe every 2 m). Everything is
@@ -123,11 +124,28 @@ def build_map(session_path: str | Path, out_dir: str | Path, config: MapBuildCon
         if radar_h is None:  # session.yaml: lidar.radar_mount_z_m, or provenance.radar_mount_z_m
             radar_h = _num(info.lidar, "radar_mount_z_m", None)
             radar_h = radar_h if radar_h is not None else _num(info.provenance, "radar_mount_z_m", lidar_h)
+        normal = info.lidar.get("ground_normal") if isinstance(info.lidar, dict) else None
         trajectory = session.ground_truth()
         source = {"path": str(Path(session_path).resolve()), "provenance": info.provenance}
         return build_map_from_frames(_session_stream(session, trajectory, config), out_dir, info.base_to_lidar,
                                      lidar_h, radar_h, config, source=source, force=force, progress=progress,
-                                     total=session.topics.get(TOPIC_LIDAR), trajectory=trajectory)
+                                     total=session.topics.get(TOPIC_LIDAR), trajectory=trajectory,
+                                     ground_normal=normal)
+
+
+def _ground_normal(value) -> np.ndarray | None:
+    """The ground's up normal in the lidar frame (session.yaml `lidar.ground_normal`), checked, or None."""
+    if value is None:
+        return None
+    try:
+        n = np.array([float(v) for v in value], dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise BadInputError(f"session.yaml lidar.ground_normal must be 3 numbers, got {value!r}") from exc
+    if n.shape != (3,) or not np.isfinite(n).all() or abs(np.linalg.norm(n) - 1.0) > 1e-3 \
+            or n[2] < math.cos(math.radians(30.0)):
+        raise BadInputError(f"session.yaml lidar.ground_normal must be a unit vector within 30 deg of the lidar "
+                            f"frame's +z, got {value!r}: remove it to take the ground as level")
+    return n / np.linalg.norm(n)
 
 
 def _session_stream(session, trajectory: tuple[np.ndarray, np.ndarray],
@@ -194,7 +212,8 @@ def build_map_from_frames(frames: Iterable[LidarSweep | RadarImage], out_dir: st
                           lidar_height_m: float, radar_height_m: float, config: MapBuildConfig | None = None, *,
                           radar_frames: Iterable | None = None, source: dict | None = None, force: bool = False,
                           progress: bool = True, total: int | None = None,
-                          trajectory: tuple[np.ndarray, np.ndarray] | None = None) -> BuildReport:
+                          trajectory: tuple[np.ndarray, np.ndarray] | None = None,
+                          ground_normal: np.ndarray | None = None) -> BuildReport:
     """The map builder on any stream of sweeps (the session reader, a converter, a test).
 
     Args:
@@ -207,12 +226,17 @@ def build_map_from_frames(frames: Iterable[LidarSweep | RadarImage], out_dir: st
             above the ground (m) of the lidar origin and the radar.
         trajectory: optional (stamps_ns, poses (N, 3)) ground truth of the drive; keyframes are
             spaced along it (a sparse lidar, e.g. 2 Hz, would otherwise space them by its sweeps).
+        ground_normal: the ground's unit up normal (3,) in the lidar frame (session.yaml
+            `lidar.ground_normal`, from the converter's plane fit); a point's height above the
+            ground is then `normal . p + lidar_height_m` instead of `z + lidar_height_m`, so a
+            lidar frame tilted against the road does not lift the ground into the band at range.
     """
     from tqdm import tqdm
 
     config = config or MapBuildConfig()
     out_dir = Path(out_dir)
     _check_output(out_dir, force)
+    ground_normal = _ground_normal(ground_normal)
     t0 = time.perf_counter()
     if radar_frames is not None:
         sub = config.submap
@@ -258,7 +282,7 @@ def build_map_from_frames(frames: Iterable[LidarSweep | RadarImage], out_dir: st
                 pts = pts[keep]
                 world = np.empty((len(pts), 3), dtype=np.float32)
                 world[:, :2] = (f.gt @ base_to_lidar).transform_points(pts[:, :2])
-                world[:, 2] = pts[:, 2] + lidar_height_m
+                world[:, 2] = (pts[:, 2] if ground_normal is None else pts[:, :3] @ ground_normal) + lidar_height_m
                 inband = world[(world[:, 2] >= band_lo) & (world[:, 2] < band_hi)]
                 tiles.add_scan(inband)
                 bar.set_postfix(tiles=tiles.resident, km=f"{report.distance_m / 1000:.2f}", refresh=False)
@@ -284,6 +308,7 @@ def build_map_from_frames(frames: Iterable[LidarSweep | RadarImage], out_dir: st
                 "z_max_m": float(config.band.z_max_m), "radar_height_m": float(radar_height_m),
                 "lidar_height_m": float(lidar_height_m), "ground_z_min_m": float(band_lo),
                 "ground_z_max_m": float(band_hi),
+                "ground_normal": [float(v) for v in (ground_normal if ground_normal is not None else (0.0, 0.0, 1.0))],
             },
             source=source or {},
             keyframes={"dir": "keyframes", "spacing_m": float(config.keyframe_spacing_m), "count": report.keyframes,
