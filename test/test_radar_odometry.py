@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import OXFORD_DIR, oxford_scan_paths
+
 from radar_lidar_loc.commands.eval_radar_odometry import read_oxford_gt
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.evaluation.metrics import relative_motion
