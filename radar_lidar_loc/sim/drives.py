@@ -16,15 +16,25 @@ from scipy.sparse.csgraph import dijkstra
 from radar_lidar_loc.sim.world import World, world_rng
 
 LANE_SIDE = -1.0  # drive on the right of the street's centre line
+LINE_SPACING_M = 0.5  # point spacing of driving lines
+CORNER_WINDOW_PTS = 41  # moving average over ~20 m of the street centre line rounds intersections
+# The car: a kinematic bicycle model about base_link (the rear axle).
+MIN_TURN_RADIUS_M = 5.5  # full lock; a mid-size car turns on a ~5-6 m radius
+MAX_CURVATURE_RATE_PER_M = 0.05  # 1/m per m driven: straight to full lock in ~3.6 m (steering takes time)
+LOOKAHEAD_M = 6.0  # pure pursuit: the point of the lane line the car steers for
+PATH_STEP_M = 0.25  # integration step of the bicycle model along its path
+MANOEUVRE_SPEED_M_S = 1.5  # top speed in a turnaround, forward and reversing
+GEAR_CHANGE_S = 1.0  # standstill at each change of direction in a turnaround
 
 
 @dataclass
 class Trajectory:
-    """Densely sampled true motion: times (N,) s, poses (N, 3) map frame, body twist (N, 3)."""
+    """Densely sampled true motion: times (N,) s, poses (N, 3) map frame (yaw: the car's heading,
+    also while it reverses), body twist (N, 3)."""
 
     t: np.ndarray
     poses: np.ndarray
-    twist: np.ndarray  # vx, vy (0), wz in base_link
+    twist: np.ndarray  # vx (m/s, < 0 reversing), vy (0), wz (rad/s) in base_link
 
     @property
     def duration_s(self) -> float:
@@ -190,59 +200,234 @@ def loop_route(tour: list[int], length_m: float, rng: np.random.Generator, world
     return cycle * laps + [cycle[0]]
 
 
+def route_legs(world: World, nodes: list[int]) -> list[np.ndarray]:
+    """The driving line of a node sequence, as the legs the car drives forward: each (P, 2) map-frame
+    points 0.5 m apart in the right lane, corners rounded.
+
+    A new leg starts where the route turns back on itself (a -> b -> a: a dead end, or the way back
+    a covering or detour route takes); `trajectory` drives a turnaround between two legs."""
+    if len(nodes) < 2:
+        raise ValueError("a route needs at least two intersections")
+    back = [i for i in range(1, len(nodes) - 1) if nodes[i - 1] == nodes[i + 1]]
+    bounds = [0, *back, len(nodes) - 1]
+    return [_lane_line(world, nodes[a:b + 1]) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+
+
 def route_polyline(world: World, nodes: list[int]) -> np.ndarray:
-    """(P, 2) driving line of a node sequence, in the right lane, corners rounded (~0.5 m spacing)."""
+    """(P, 2) map-frame driving line of a node sequence: `route_legs` one after the other (0.5 m
+    spacing within a leg; the turnarounds between legs are not in it)."""
+    return np.concatenate(route_legs(world, nodes))
+
+
+def _resample(line: np.ndarray, values: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """`line` (P, 2) resampled every LINE_SPACING_M along its length, with per-point `values` (P,)."""
+    seg = np.linalg.norm(np.diff(line, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-6])
+    s = np.concatenate([[0], np.cumsum(seg[seg > 1e-6])])
+    line = line[keep]
+    grid = np.arange(0, s[-1], LINE_SPACING_M)
+    out = np.stack([np.interp(grid, s, line[:, 0]), np.interp(grid, s, line[:, 1])], 1)
+    return out, (None if values is None else np.interp(grid, s, values[keep]))
+
+
+def _moving_average(a: np.ndarray, k: int) -> np.ndarray:
+    """Centred moving average of `k` samples along axis 0, the ends padded with the end values."""
+    pad = np.concatenate([np.repeat(a[:1], k, 0), a, np.repeat(a[-1:], k, 0)])
+    ker = np.ones(k) / k
+    if a.ndim == 1:
+        return np.convolve(pad, ker, "same")[k:-k]
+    return np.stack([np.convolve(pad[:, j], ker, "same") for j in range(a.shape[1])], 1)[k:-k]
+
+
+def _left_normals(line: np.ndarray) -> np.ndarray:
+    """(P, 2) unit normals to the left of the direction of travel along `line` (P, 2)."""
+    d = np.gradient(line, axis=0)
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+    return np.stack([-d[:, 1], d[:, 0]], 1)
+
+
+def _lane_line(world: World, nodes: list[int]) -> np.ndarray:
+    """(P, 2) right-lane line of a node sequence that never turns back: street centre lines joined,
+    corners rounded, then shifted a quarter of each street's width to the right."""
     roads = world.roads
-    pts = []
+    pts, lane = [], []
     for a, b in zip(nodes[:-1], nodes[1:], strict=True):
         e = next(e for e, o in roads.neighbours(a) if o == b)
         poly = roads.polylines[e] if roads.edges[e, 0] == a else roads.polylines[e][::-1]
-        d = np.gradient(poly, axis=0)
-        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
-        normal = np.stack([-d[:, 1], d[:, 0]], 1)
-        pts.append(poly + normal * (LANE_SIDE * roads.widths_m[e] / 4))
-    line = np.concatenate(pts)
+        poly = poly[1:] if pts else poly  # the intersection ends the previous street already
+        pts.append(poly)
+        lane.append(np.full(len(poly), roads.widths_m[e] / 4))
+    centre, lane_m = _resample(np.concatenate(pts), np.concatenate(lane))
+    # Round the corners on the centre line, then shift into the lane: shifting each street first
+    # made the two lane lines cross at a right turn, a kink the heading spun round in.
+    centre = _moving_average(centre, CORNER_WINDOW_PTS)
+    lane_m = _moving_average(lane_m, CORNER_WINDOW_PTS)
+    return _resample(centre + _left_normals(centre) * (LANE_SIDE * lane_m)[:, None])[0]
+
+
+def offset_legs(legs: list[np.ndarray], offsets_m: np.ndarray, max_length_m: float = np.inf) -> list[np.ndarray]:
+    """Shift the points of `legs` (each (P, 2), 0.5 m spacing) left by `offsets_m` (one value per
+    point of all legs in order, m) and keep the first `max_length_m` of them (at least 2 m)."""
+    n_keep = int(min(sum(len(leg) for leg in legs), max(4, max_length_m / LINE_SPACING_M)))
+    out, k = [], 0
+    for leg in legs:
+        n = min(len(leg), n_keep - k)
+        if n < 4 and out:
+            break  # a stub after a turnaround: the drive ends before it
+        out.append((leg + _left_normals(leg) * offsets_m[k:k + len(leg), None])[:n])
+        k += len(leg)
+    return out
+
+
+def follow_line(line: np.ndarray, start: np.ndarray, curvature: float = 0.0,
+                stop_before_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Drive a kinematic bicycle model forward along `line` ((P, 2) map frame, m) from `start`
+    (x, y, yaw: m, rad), steered by pure pursuit (a point LOOKAHEAD_M ahead on the line), until it
+    is level with `stop_before_m` before the line's end.
+
+    The path's curvature stays within 1 / MIN_TURN_RADIUS_M and changes by at most
+    MAX_CURVATURE_RATE_PER_M per metre (`curvature`, 1/m, is where it starts), so the car cuts or
+    widens a corner that is sharper than it can turn. -> poses (N, 3) every PATH_STEP_M, the
+    first `start`; curvature (N,) 1/m (d yaw / d distance, positive turning left) of the step that
+    reaches each pose (the first: `curvature`)."""
     seg = np.linalg.norm(np.diff(line, axis=0), axis=1)
     s = np.concatenate([[0], np.cumsum(seg)])
-    keep = np.concatenate([[True], seg > 1e-6])
-    line, s = line[keep], s[keep]
-    grid = np.arange(0, s[-1], 0.5)
-    line = np.stack([np.interp(grid, s, line[:, 0]), np.interp(grid, s, line[:, 1])], 1)
-    # Round the corners: a moving average over ~12 m turns intersections into arcs.
-    k = 25
-    pad = np.concatenate([np.repeat(line[:1], k, 0), line, np.repeat(line[-1:], k, 0)])
-    ker = np.ones(k) / k
-    line = np.stack([np.convolve(pad[:, 0], ker, "same"), np.convolve(pad[:, 1], ker, "same")], 1)[k:-k]
-    return line
+    tang = np.diff(line, axis=0) / np.maximum(seg, 1e-9)[:, None]
+    tang = np.concatenate([tang, tang[-1:]])
+    end_s = s[-1] - stop_before_m
+    k_max, dk = 1.0 / MIN_TURN_RADIUS_M, MAX_CURVATURE_RATE_PER_M * PATH_STEP_M
+    x, y, th = (float(v) for v in start)
+    k = float(curvature)
+    poses, ks = [(x, y, th)], [k]
+    progress = 0.0
+    for _ in range(int(2 * (s[-1] + 50.0) / PATH_STEP_M)):  # bound only: the car moves on along the line
+        i0 = max(int(np.searchsorted(s, progress)) - 2, 0)
+        win = line[i0:i0 + 40]
+        j = i0 + int(np.argmin((win[:, 0] - x) ** 2 + (win[:, 1] - y) ** 2))
+        along = s[j] + float(np.clip((x - line[j, 0]) * tang[j, 0] + (y - line[j, 1]) * tang[j, 1], -1.0, 1.0))
+        progress = max(progress, along)
+        if progress >= end_s:
+            break
+        sl = progress + LOOKAHEAD_M
+        if sl <= s[-1]:
+            px, py = np.interp(sl, s, line[:, 0]), np.interp(sl, s, line[:, 1])
+        else:  # beyond the end: straight on
+            px, py = line[-1] + tang[-1] * (sl - s[-1])
+        dist = max(math.hypot(px - x, py - y), 1e-3)
+        alpha = math.atan2(py - y, px - x) - th
+        k = float(np.clip(np.clip(2.0 * math.sin(alpha) / dist, k - dk, k + dk), -k_max, k_max))
+        x, y, th = _arc_step(x, y, th, k, PATH_STEP_M)
+        poses.append((x, y, th))
+        ks.append(k)
+    return np.array(poses), np.array(ks)
 
 
-def offset_line(line: np.ndarray, offsets_m: np.ndarray, max_length_m: float = np.inf) -> np.ndarray:
-    """Shift each point of a 0.5 m-spaced line left by `offsets_m` (P,) and cut it at `max_length_m`."""
-    d = np.gradient(line, axis=0)
-    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
-    out = line + np.stack([-d[:, 1], d[:, 0]], 1) * offsets_m[:, None]
-    n = int(min(len(out), max(4, max_length_m / 0.5)))
-    return out[:n]
+def _arc_step(x: float, y: float, th: float, k: float, ds: float) -> tuple[float, float, float]:
+    """Pose (m, m, rad) after `ds` m (negative: reversing) on an arc of curvature `k` (1/m)."""
+    th1 = th + k * ds
+    if abs(k) < 1e-9:
+        return x + ds * math.cos(th), y + ds * math.sin(th), th1
+    return x + (math.sin(th1) - math.sin(th)) / k, y - (math.cos(th1) - math.cos(th)) / k, th1
 
 
-def trajectory(line: np.ndarray, rng: np.random.Generator, v_max: float = 10.0, a_lat: float = 2.0,
+def _turnaround_arcs(lateral_m: float) -> list[tuple[int, float, float]]:
+    """Arcs (direction +1 forward / -1 reversing, curvature 1/m, length m) that turn the car round to
+    head back `lateral_m` to its side (positive: left), ending level with where they start.
+
+    A U-turn (one half circle) where the lanes are 2 MIN_TURN_RADIUS_M apart or more; otherwise a
+    three-point turn at full lock: forward towards the other lane by theta1, reversing with the
+    wheels the other way by pi - 2 theta1, forward by theta1. Its sideways travel is
+    2 R (1 - 2 cos theta1), which fixes theta1."""
+    side = 1.0 if lateral_m >= 0 else -1.0
+    d = max(abs(lateral_m), 0.5)
+    r = MIN_TURN_RADIUS_M
+    if d >= 2 * r:
+        return [(1, side * 2 / d, math.pi * d / 2)]
+    th1 = math.acos((1 - d / (2 * r)) / 2)
+    return [(1, side / r, r * th1), (-1, -side / r, r * (math.pi - 2 * th1)), (1, side / r, r * th1)]
+
+
+def _turnaround_reach(arcs: list[tuple[int, float, float]]) -> float:
+    """How far (m) ahead of its start a turnaround of `arcs` goes (the first arc's forward reach)."""
+    _, k, length = arcs[0]
+    turn = abs(k) * length  # rad
+    return (math.sin(turn) if turn < math.pi / 2 else 1.0) / abs(k)
+
+
+def drive_path(legs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The car's path along `legs`: each leg followed by the bicycle model (`follow_line`), a
+    turnaround (`_turnaround_arcs`) from one leg into the next, placed to reach no further than
+    the first leg's end.
+
+    -> poses (N, 3) map frame (x, y m; yaw rad: the car's heading, also while reversing),
+    curvature (N,) 1/m and direction (N,) +1 / -1 of the step that reaches each pose, and
+    manoeuvre (N,) bool: the step that reaches the pose is part of a turnaround."""
+    first = legs[0]
+    ahead = first[min(4, len(first) - 1)] - first[0]
+    pose = np.array([first[0, 0], first[0, 1], math.atan2(ahead[1], ahead[0])])
+    parts_p, parts_k, parts_d, parts_m = [pose[None]], [np.zeros(1)], [np.ones(1, int)], [np.zeros(1, bool)]
+    k = 0.0
+    for i, leg in enumerate(legs):
+        arcs, reach = None, 0.0
+        if i + 1 < len(legs):
+            u = (leg[-1] - leg[-2]) / max(float(np.linalg.norm(leg[-1] - leg[-2])), 1e-9)
+            w = legs[i + 1][0] - leg[-1]
+            arcs = _turnaround_arcs(float(u[0] * w[1] - u[1] * w[0]))
+            reach = _turnaround_reach(arcs)
+        p, kk = follow_line(leg, pose, k, reach)
+        parts_p.append(p[1:])
+        parts_k.append(kk[1:])
+        parts_d.append(np.ones(len(p) - 1, int))
+        parts_m.append(np.zeros(len(p) - 1, bool))
+        pose, k = p[-1], float(kk[-1])
+        if arcs is None:
+            continue
+        # The turnaround from where the car is: its side offset to the next leg's lane.
+        c, sn = math.cos(pose[2]), math.sin(pose[2])
+        w = legs[i + 1][0] - pose[:2]
+        x, y, th = (float(v) for v in pose)
+        for direction, kc, length in _turnaround_arcs(c * w[1] - sn * w[0]):
+            n = max(1, int(math.ceil(length / PATH_STEP_M)))
+            for _ in range(n):
+                x, y, th = _arc_step(x, y, th, kc, direction * length / n)
+                parts_p.append(np.array([[x, y, th]]))
+                parts_k.append(np.array([kc]))
+                parts_d.append(np.array([direction]))
+                parts_m.append(np.ones(1, bool))
+        pose, k = np.array([x, y, th]), 0.0  # the wheels straightened as the car comes round
+    return np.concatenate(parts_p), np.concatenate(parts_k), np.concatenate(parts_d), np.concatenate(parts_m)
+
+
+def trajectory(legs: list[np.ndarray], rng: np.random.Generator, v_max: float = 10.0, a_lat: float = 2.0,
                accel: float = 1.2, decel: float = 2.0, stop_every_m: float = 250.0, rate_hz: float = 50.0) -> Trajectory:
-    """Time-parameterise a driving line: speed limited by curvature, random stops and slow-downs."""
-    seg = np.linalg.norm(np.diff(line, axis=0), axis=1)
+    """Drive `legs` (`route_legs`, `offset_legs`) and time-parameterise the path: speed (m/s) within
+    `v_max` with per-stretch variation, lateral acceleration within `a_lat` (m/s^2), `accel` /
+    `decel` (m/s^2), random stops, turnarounds at MANOEUVRE_SPEED_M_S with a standstill at each
+    change of direction.
+
+    The path is the bicycle model's (`drive_path`), so the heading is the car's: the direction of
+    travel forward, the body heading while reversing (vx < 0 then); |yaw rate| <= |vx| /
+    MIN_TURN_RADIUS_M."""
+    poses, kappa, direction, manoeuvre = drive_path(legs)
+    seg = np.hypot(*np.diff(poses[:, :2], axis=0).T)
     s = np.concatenate([[0], np.cumsum(seg)])
-    yaw = np.unwrap(np.arctan2(*np.gradient(line, axis=0)[:, ::-1].T))
-    kappa = np.abs(np.gradient(yaw) / np.maximum(np.gradient(s), 1e-6))
-    kappa = np.convolve(kappa, np.ones(9) / 9, "same")
-    # Target speed: per-stretch variation, curvature limit, stops.
     n = len(s)
+    # Target speed: per-stretch variation, curvature limit, stops.
     knots = np.arange(0, s[-1] + 100, 100.0)
     target = np.interp(s, knots, rng.uniform(0.6, 1.0, len(knots)) * v_max)
-    v = np.minimum(target, np.sqrt(a_lat / np.maximum(kappa, 1e-6)))
-    stops = []
+    v = np.minimum(target, np.sqrt(a_lat / np.maximum(np.abs(kappa), 1e-6)))
+    v[manoeuvre] = np.minimum(v[manoeuvre], MANOEUVRE_SPEED_M_S)
+    holds = []
     for st in np.arange(rng.uniform(50, stop_every_m), s[-1] - 30, stop_every_m * rng.uniform(0.6, 1.4)):
         i = int(np.searchsorted(s, st))
         v[i] = 0.0
-        stops.append((i, rng.uniform(2.0, 8.0)))
+        holds.append((i, rng.uniform(2.0, 8.0)))
+    # Standstills of a turnaround: before it (the wheels go to full lock) and at each change of gear.
+    begins = np.flatnonzero(~manoeuvre[:-1] & manoeuvre[1:])
+    cusps = np.flatnonzero(direction[1:] != direction[:-1])
+    v[begins] = 0.0
+    v[cusps] = 0.0
+    holds += [(int(i), GEAR_CHANGE_S) for i in cusps]
     v[0] = v[-1] = 0.0
     for i in range(1, n):  # acceleration limit
         v[i] = min(v[i], math.sqrt(v[i - 1] ** 2 + 2 * accel * seg[i - 1]))
@@ -250,19 +435,24 @@ def trajectory(line: np.ndarray, rng: np.random.Generator, v_max: float = 10.0, 
         v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2 * decel * seg[i]))
     vm = np.maximum((v[:-1] + v[1:]) / 2, 0.05)
     t_at = np.concatenate([[0], np.cumsum(seg / vm)])
-    dwell = np.zeros(n)
-    for i, w in stops:
-        dwell[i:] += w
-    t_at = t_at + dwell
-    t = np.arange(0, t_at[-1], 1.0 / rate_hz)
-    # Inverse: position along the line at each time (stops hold the position).
-    s_t = np.interp(t, t_at, s)
-    x, y = np.interp(s_t, s, line[:, 0]), np.interp(s_t, s, line[:, 1])
-    th = np.interp(s_t, s, yaw)
-    vx = np.gradient(s_t, t)
+    # A hold is a second time knot at the same place: the car stands still for its duration.
+    hold_at = np.zeros(n)
+    for i, w in holds:
+        hold_at[i] += w
+    held = np.flatnonzero(hold_at > 0)
+    t_knots = np.insert(t_at + np.concatenate([[0], np.cumsum(hold_at)[:-1]]), held + 1,
+                        t_at[held] + np.cumsum(hold_at)[held])
+    s_knots = np.insert(s, held + 1, s[held])
+    t = np.arange(0, t_knots[-1], 1.0 / rate_hz)
+    s_t = np.interp(t, t_knots, s_knots)
+    x, y = np.interp(s_t, s, poses[:, 0]), np.interp(s_t, s, poses[:, 1])
+    th = np.interp(s_t, s, poses[:, 2])
+    # Forward speed from the arc length signed by the direction of travel (it turns at a cusp).
+    signed = np.concatenate([[0], np.cumsum(seg * direction[1:])])
+    vx = np.gradient(np.interp(s_t, s, signed), t)
     wz = np.gradient(th, t)
-    poses = np.stack([x, y, (th + np.pi) % (2 * np.pi) - np.pi], 1)
-    return Trajectory(t, poses, np.stack([vx, np.zeros_like(vx), wz], 1))
+    out = np.stack([x, y, (th + np.pi) % (2 * np.pi) - np.pi], 1)
+    return Trajectory(t, out, np.stack([vx, np.zeros_like(vx), wz], 1))
 
 
 @dataclass

@@ -26,9 +26,9 @@ from radar_lidar_loc.sim.drives import (
     Trajectory,
     drive_rngs,
     map_route,
-    offset_line,
+    offset_legs,
     query_route,
-    route_polyline,
+    route_legs,
     simulate_odometry,
     trajectory,
 )
@@ -82,14 +82,16 @@ class DrivePlan:
 
 def plan_drive(world: World, nodes: list[int], day: int, seed: int, max_length_m: float) -> DrivePlan:
     """The drive along route `nodes` on `day` (lane, speed profile, stops, odometry errors and cars
-    of that day), cut at `max_length_m`. Deterministic in (world, seed, day, nodes)."""
+    of that day), cut at `max_length_m` of driving line (turnarounds come on top). The car follows
+    the lane line as a bicycle model with a minimum turning radius (`sim.drives.trajectory`).
+    Deterministic in (world, seed, day, nodes)."""
     rng = drive_rngs(world, seed, day)
-    line = route_polyline(world, nodes)
+    legs = route_legs(world, nodes)
+    n = sum(len(leg) for leg in legs)
     # Lane offset of the day: a constant part plus a slow wander within the lane (m).
-    wander = np.convolve(rng.normal(0, 1.0, len(line) + 200), np.ones(200) / 200, "same")[100:100 + len(line)]
+    wander = np.convolve(rng.normal(0, 1.0, n + 200), np.ones(200) / 200, "same")[100:100 + n]
     lane = np.clip(rng.normal(0, 0.3) + 2.0 * wander, -0.8, 0.8)
-    line_off = offset_line(line, lane, max_length_m)
-    traj = trajectory(line_off, rng, v_max=float(rng.uniform(9.0, 12.0)))
+    traj = trajectory(offset_legs(legs, lane, max_length_m), rng, v_max=float(rng.uniform(9.0, 12.0)))
     parked = parked_cars(world, day)
     traffic = Traffic(world, day)
     sensor_rng = np.random.default_rng([seed, day, 99])
