@@ -15,8 +15,9 @@ global_localizer:
     base_to_radar_yaw: 0.0
     retry_until_confident: true   # after an unconfident answer, retry on each following scan
     verify: true                  # check the top candidates with the tracking matcher; publish only a verified place
-    verify_candidates: 15         # distinct places checked (~0.06-0.1 s each); <= localizer.top_k
-    tracking_weights: ""          # tracking-net weights for the check; "" = shipped nn/weights/tracking.pt
+    tracking.weights: ""                      # tracking-net weights for the check; "" = shipped nn/weights/tracking.pt
+    tracking.verification.candidates: 15      # distinct places checked (~0.06-0.1 s each); <= localizer.top_k
+                                              # tracking.*: the tracker's localizer.* settings (same verification)
     localizer.top_k: 40                       # candidates from the descriptor search (the verified places come from these)
     localizer.max_descriptor_distance: 0.6    # best match farther than this: not confident
     localizer.max_ratio: 0.95                 # best / best-elsewhere distance ratio must be below this

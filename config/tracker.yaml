@@ -30,17 +30,17 @@ tracker:
     localizer.doppler_beta_s: 0.049         # radar range shift per radial speed (s; Navtech CTS350-X), undone with the de-skew
                                             #   unless the tracking weights were trained without it (their record says)
     localizer.min_confidence: 0.1           # 1 - normalised entropy of the candidates; below: no update
-    localizer.lost_after_failures: 3        # failed matches in a row -> lost
-    localizer.lost_position_std_m: 5.0      # position std above this -> lost
-    localizer.weak_ratio: 0.5               # a match below this x the running confidence baseline is weak (failed)
+    localizer.health.lost_after_failures: 3     # failed matches in a row -> lost
+    localizer.health.lost_position_std_m: 5.0   # position std above this -> lost
+    localizer.health.weak_ratio: 0.5            # a match below this x the running confidence baseline is weak (failed)
     localizer.failure_doubt_m: 1.5          # published covariance grows by this std (squared) per failed match in a row
     localizer.failure_doubt_deg: 2.0
-    localizer.relocalize_every: 2           # while lost: scans between global-localization attempts
-    localizer.verify_candidates: 15         # global hypotheses checked with the matcher (one per /global_localization/pose)
-    localizer.verify_ratio: 0.7             # a verified place needs confidence >= 0.5, or this x the running baseline if lower
-    localizer.reloc_confirmations: 2        # while lost: agreeing answers needed for a place outside the dead-reckoning gate
-    localizer.reloc_spacing_m: 4.0          #   taken at least this far apart
-    localizer.probation_scans: 8            # after a relocalization: matches whose median confidence must hold up
+    localizer.relocalization.every: 2           # while lost: scans between global-localization attempts
+    localizer.verification.candidates: 15       # global hypotheses checked with the matcher (one per /global_localization/pose)
+    localizer.verification.ratio: 0.7           # a verified place needs confidence >= 0.5, or this x the running baseline if lower
+    localizer.relocalization.confirmations: 2   # while lost: agreeing answers needed for a place outside the dead-reckoning gate
+    localizer.relocalization.spacing_m: 4.0     #   taken at least this far apart
+    localizer.health.probation_scans: 8         # after a relocalization: matches whose median confidence must hold up
     localizer.initial_std_m: 1.0            # /initialpose without covariance
     localizer.initial_std_deg: 2.0
     localizer.matcher.search_px: 12         # +-6 m at 0.5 m/px

@@ -117,13 +117,15 @@ def test_unconfident_when_thresholds_forbid_and_bad_inputs(small_map):
 @pytest.mark.slow
 def test_verification_by_the_tracking_matcher(small_map):
     """With a verifier, the answer is the matched pose (finer than the 2 m keyframes) or a refusal."""
+    from radar_lidar_loc.config import load_config
     from radar_lidar_loc.mapping import MapStore
-    from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig
+    from radar_lidar_loc.tracking.localizer import LocalizerConfig, make_verifier
 
     src, gen, poses = small_map
     store = MapStore(src)
     plain = GlobalLocalizer(store)
-    gl = GlobalLocalizer(store, verifier=Localizer(store, LocalizerConfig(verify_candidates=5)))
+    gl = GlobalLocalizer(store, verifier=make_verifier(store, load_config(LocalizerConfig,
+                                                                          {"verification": {"candidates": 5}})))
     errors, answered = [], 0
     for k, i in enumerate(range(60, len(poses) - 60, 30)):
         q = poses[i] @ Pose2(0.3, 0.7, math.radians(10.0 if k % 2 else -10.0))
@@ -140,8 +142,8 @@ def test_verification_by_the_tracking_matcher(small_map):
             assert "no confident match" in res.reason and res.covariance[0, 0] >= 100.0**2 - 1e-6
     assert answered >= 2 and max(errors) < 1.0, errors
     # A verifier that cannot pass anything refuses instead of publishing the descriptor's guess.
-    strict = GlobalLocalizer(store, verifier=Localizer(store, LocalizerConfig(verify_candidates=5,
-                                                                              verify_min_confidence=0.999)))
+    strict = GlobalLocalizer(store, verifier=make_verifier(store, load_config(
+        LocalizerConfig, {"verification": {"candidates": 5, "min_confidence": 0.999}})))
     res = strict.localize(gen.radar_scan(poses[100], day=1))
     assert not res.confident and "no hypothesis verified" in res.reason
     with pytest.raises(BadInputError, match="mounting"):
@@ -432,7 +434,8 @@ def test_node_counts_and_survives_other_localization_errors(small_map, tmp_path,
     from std_srvs.srv import Trigger
 
     from radar_lidar_loc.radar import PolarScan
-    from radar_lidar_loc.ros.common import DiagnosticsReporter, image_msg_from_scan, scan_from_image_msg
+    from radar_lidar_loc.ros.conversions import image_msg_from_scan, scan_from_image_msg
+    from radar_lidar_loc.ros.diagnostics import DiagnosticsReporter
     from radar_lidar_loc.ros.global_localizer_node import GlobalLocalizerNode
 
     src, gen, poses = small_map
@@ -451,7 +454,7 @@ def test_node_counts_and_survives_other_localization_errors(small_map, tmp_path,
         gln.store.bad_tile_policy = "raise"  # the store's default: a bad tile raises BadMapError
         msg = image_msg_from_scan(PolarScan.from_oxford_png(scans[0]))
         capfd.readouterr()
-        gln._handle(msg, scan_from_image_msg)  # the /radar/polar callback: localizes the first scan
+        gln.radar_input.handle(msg, scan_from_image_msg)  # the /radar/polar callback: localizes the first scan
         assert gln.diag.counters["localization_errors"] == 1
         assert gln.diag.counters["scans_received"] == 1 and gln.diag.counters["scans_rejected"] == 0
         assert gln.diag.level == DiagnosticsReporter.ERROR and "localization failed" in gln.diag.message

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from tracking_fixtures import KeyframeGlobalLocalizer, WorldMap, make_world, radar_scan
 
+from radar_lidar_loc.config import load_config
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig
@@ -41,7 +42,8 @@ def noisy_odometry(truth: list[Pose2], rng: np.random.Generator) -> list[Pose2]:
 
 
 def make_localizer(world, gl=None, **kw) -> Localizer:
-    cfg = LocalizerConfig(method="handcrafted", motion_compensation=False, **kw)
+    """A handcrafted localizer on `world`; `kw`: LocalizerConfig fields, sections as dicts."""
+    cfg = load_config(LocalizerConfig, {"method": "handcrafted", "motion_compensation": False, **kw})
     return Localizer(WorldMap(world), cfg, gl, base_to_radar=E, embedder=RawEmbedder())
 
 
@@ -87,7 +89,7 @@ def run_drive(loc, world, truth, odom, rng):
 def test_kidnap_triggers_relocalization_and_recovery(world):
     kidnapped, odom, rng = kidnap_drive(1)
     gl = KeyframeGlobalLocalizer(world, drive(24, Pose2(150.0, 290.0, 0.0), step=6.0))
-    loc = make_localizer(world, gl, relocalize_every=1)  # default loss criteria
+    loc = make_localizer(world, gl, relocalization={"every": 1})  # default loss criteria
     results = run_drive(loc, world, kidnapped, odom, rng)
     assert results[0] is not None and results[0].relocalizations == 0  # the initial pose is no relocalization
     errs = [r.pose.distance(k) for r, k in zip(results, kidnapped, strict=True)]
@@ -95,7 +97,7 @@ def test_kidnap_triggers_relocalization_and_recovery(world):
     assert errs[KIDNAP_AT - 1] < 0.3
     # Detected and relocalized within 5 scans (1.25 s) of the jump: the loss is declared when the
     # matches fail, and the place 60 m off the dead-reckoned track is taken once two verified
-    # answers >= 4 m of travel apart agree (LocalizerConfig.reloc_confirmations, reloc_spacing_m).
+    # answers >= 4 m of travel apart agree (localizer.relocalization.confirmations, spacing_m).
     relocs = [i for i, r in enumerate(results) if r.relocalized and i > 0]
     assert relocs and KIDNAP_AT + 2 <= relocs[0] <= KIDNAP_AT + 4, relocs
     assert all(r.status == "tracking" for r in results[:KIDNAP_AT])  # no false loss before it
@@ -132,7 +134,7 @@ def test_confident_but_wrong_global_pose_is_refused(world):
     kidnapped, odom, rng = kidnap_drive(3)
     honest = KeyframeGlobalLocalizer(world, drive(24, Pose2(150.0, 290.0, 0.0), step=6.0))
     gl = WrongPlaceGlobalLocalizer(honest, true_as_candidate=False)
-    loc = make_localizer(world, gl, relocalize_every=1)
+    loc = make_localizer(world, gl, relocalization={"every": 1})
     loc.set_initial_pose(kidnapped[0], np.diag([0.25, 0.25, math.radians(1.0) ** 2]))
     results = run_drive(loc, world, kidnapped[:KIDNAP_AT + 6], odom, rng)
     assert gl.wrong_answers, "the global localizer was never asked"
@@ -148,7 +150,7 @@ def test_relocalization_uses_the_verified_candidate(world):
     kidnapped, odom, rng = kidnap_drive(4)
     honest = KeyframeGlobalLocalizer(world, drive(24, Pose2(150.0, 290.0, 0.0), step=6.0))
     gl = WrongPlaceGlobalLocalizer(honest, true_as_candidate=True)
-    loc = make_localizer(world, gl, relocalize_every=1)
+    loc = make_localizer(world, gl, relocalization={"every": 1})
     loc.set_initial_pose(kidnapped[0], np.diag([0.25, 0.25, math.radians(1.0) ** 2]))
     results = run_drive(loc, world, kidnapped[:KIDNAP_AT + 6], odom, rng)
     relocs = [i for i, r in enumerate(results) if r.relocalized]
@@ -179,13 +181,14 @@ def test_backward_time_jump_resets(world):
 
 
 def _verifier_confidences(loc: Localizer, scan, gp) -> list[float]:
-    """Match confidences of `gp`'s hypotheses computed as `Localizer.verify_hypotheses` computes them
+    """Match confidences of `gp`'s hypotheses computed as `HypothesisVerifier.verify` computes them
     (same hypotheses and order, matcher starting without a map window, one BEV; at-edge matches left
     out as it leaves them out); the matcher is left without a window, as the verifier leaves it."""
-    loc.matcher.clear_map()
-    bev = loc._bev(scan, loc.cfg.matcher.radar_px, None)
-    matches = [loc._match_at(scan, h, refine=True, bev=bev)[0] for h in loc._hypotheses(gp)]
-    loc.matcher.clear_map()
+    sm = loc.scan_matcher
+    sm.clear()
+    bev = sm.bev(scan, loc.cfg.matcher.radar_px, (0.0, 0.0, 0.0))
+    matches = [sm.match_at(bev, h, refine=True)[0] for h in loc.verifier.hypotheses(gp)]
+    sm.clear()
     return [m.confidence for m in matches if not m.at_edge]
 
 
@@ -199,17 +202,17 @@ def test_verification_refuses_look_alike_places_and_accepts_a_distinct_one():
     truth = Pose2(225.0, 300.0, 0.3)  # radar pose = truth @ E
     twin = Pose2(truth.x + 200.0, truth.y, truth.yaw)
     scan = radar_scan(w, truth @ E, 1_000_000, np.random.default_rng(0))
-    loc = make_localizer(w, verify_candidates=3)
+    loc = make_localizer(w, verification={"candidates": 3})
     cands = ((0, 0.1, twin), (1, 0.2, Pose2(truth.x + 0.8, truth.y - 0.6, truth.yaw + 0.02)))
     gp = GlobalPose(twin, np.eye(3), 0.1, True, "", cands)
-    assert loc.verify_hypotheses(scan, gp) is None
+    assert loc.verify(scan, gp).accepted is False
     assert loc.last_verification.startswith("ambiguous: 2 places match")
     # A bar between the two copies' confidences lets only one pass: still no answer, not one that is
     # wrong half the time. The other fits nearly as well; without the wide map agreement that is
     # ambiguous; with it, the place that agrees with the map best is the one below the bar.
     # The confidences are the verifier's own: its hypotheses (the twin and the offset candidate near
     # the truth, not the truth itself), in its order, from no map window, one BEV for all, as
-    # `verify_hypotheses` matches them; the bar sits mid-gap, and the gap must be far wider than
+    # `HypothesisVerifier.verify` matches them; the bar sits mid-gap, and the gap must be far wider than
     # floating-point noise, so which side each lands on is not up to rounding.
     conf = sorted(_verifier_confidences(loc, scan, gp))
     noted = sorted(float(c) for c in re.findall(r"\): confidence ([0-9.]+)", loc.last_verification))
@@ -217,31 +220,33 @@ def test_verification_refuses_look_alike_places_and_accepts_a_distinct_one():
     assert np.allclose(noted, conf, atol=0.006), (noted, conf, loc.last_verification)  # the same numbers
     assert conf[1] - conf[0] < 0.1 * conf[1]
     assert conf[1] - conf[0] > 0.005, conf  # a real gap: the bar is >= 0.0025 from either side
-    loc.cfg.verify_min_confidence = 0.5 * (conf[0] + conf[1])
-    assert loc.verify_hypotheses(scan, gp) is None
+    loc.cfg.verification.min_confidence = 0.5 * (conf[0] + conf[1])
+    assert loc.verify(scan, gp).accepted is False
     assert loc.last_verification.startswith("no hypothesis verified: the place that agrees best with the map")
-    loc.cfg.verify_agreement_ratio = 0.0
-    assert loc.verify_hypotheses(scan, gp) is None
+    loc.cfg.verification.agreement_ratio = 0.0
+    assert loc.verify(scan, gp).accepted is False
     assert loc.last_verification.startswith("ambiguous: 2 places match")
     # Without the twin's copy only the true place matches: its matched pose is the answer.
     w2 = w.copy()
     w2[700:1000] = 0.0
-    loc2 = make_localizer(w2, verify_candidates=3)
-    pose, cov = loc2.verify_hypotheses(scan, gp)
+    loc2 = make_localizer(w2, verification={"candidates": 3})
+    verdict = loc2.verify(scan, gp)
+    pose, cov = verdict.pose, verdict.covariance
     assert loc2.last_verification.startswith("verified") and pose.distance(truth) < 0.3
     assert np.all(np.linalg.eigvalsh(cov) > 0)
     # A velocity given with the scan (from odometry) is what the matcher de-skews it with: this scan
     # was taken standing still, so de-skewing it as if driving at 15 m/s makes the match worse.
-    loc3 = Localizer(WorldMap(w2), LocalizerConfig(method="handcrafted", verify_candidates=3), base_to_radar=E,
+    loc3 = Localizer(WorldMap(w2), load_config(LocalizerConfig, {"method": "handcrafted",
+                                                                  "verification": {"candidates": 3}}), base_to_radar=E,
                      embedder=RawEmbedder())
-    loc3.verify_hypotheses(scan, gp)
+    loc3.verify(scan, gp)
     still = loc3.last_verification
-    loc3.verify_hypotheses(scan, gp, velocity=(15.0, 0.0, 0.3))
+    loc3.verify(scan, gp, velocity=(15.0, 0.0, 0.3))
     moving = loc3.last_verification
     conf = [[float(c) for c in re.findall(r"\): confidence ([0-9.]+)", text)] for text in (still, moving)]
     assert len(conf[0]) == len(conf[1]) >= 2 and max(conf[1]) < max(conf[0]) - 0.05, (still, moving)
-    with pytest.raises(BadInputError, match="verify_ambiguity_ratio"):
-        LocalizerConfig(verify_ambiguity_ratio=1.5)
+    with pytest.raises(BadInputError, match="verification.ambiguity_ratio"):
+        load_config(LocalizerConfig, {"verification": {"ambiguity_ratio": 1.5}})
 
 
 def test_verification_tells_look_alikes_apart_by_the_map_beyond_the_matcher_disc():
@@ -259,20 +264,20 @@ def test_verification_tells_look_alikes_apart_by_the_map_beyond_the_matcher_disc
     gp = GlobalPose(twin, np.eye(3), 0.1, True, "",
                     ((0, 0.1, twin), (1, 0.2, Pose2(truth.x + 0.8, truth.y - 0.6, truth.yaw + 0.02))))
     scan = radar_scan(w, truth @ E, 1_000_000, np.random.default_rng(0))
-    loc = make_localizer(w, verify_candidates=3)
-    verified = loc.verify_hypotheses(scan, gp)
-    assert verified is not None, loc.last_verification
-    assert verified[0].distance(truth) < 0.3 and "map agreement" in loc.last_verification
+    loc = make_localizer(w, verification={"candidates": 3})
+    verified = loc.verify(scan, gp)
+    assert verified.accepted, loc.last_verification
+    assert verified.pose.distance(truth) < 0.3 and "map agreement" in loc.last_verification
     agreement = [float(a) for a in re.findall(r"\) ([0-9.]+)", loc.last_verification.split("map agreement")[1])]
     assert len(agreement) == 2 and min(agreement) < 0.85 * max(agreement)
-    assert make_localizer(w, verify_candidates=3, verify_agreement_ratio=0.0).verify_hypotheses(scan, gp) is None
+    assert not make_localizer(w, verification={"candidates": 3, "agreement_ratio": 0.0}).verify(scan, gp).accepted
     twin_scan = radar_scan(w, twin @ E, 1_000_000, np.random.default_rng(0))
-    assert loc.verify_hypotheses(twin_scan, gp) is None
+    assert loc.verify(twin_scan, gp).accepted is False
     assert loc.last_verification.startswith("ambiguous: 2 places match")
-    with pytest.raises(BadInputError, match="verify_agreement_ratio"):
-        LocalizerConfig(verify_agreement_ratio=1.5)
+    with pytest.raises(BadInputError, match="verification.agreement_ratio"):
+        load_config(LocalizerConfig, {"verification": {"agreement_ratio": 1.5}})
     with pytest.raises(BadInputError, match="agreement_quantile"):
-        LocalizerConfig(agreement_quantile=1.0)
+        load_config(LocalizerConfig, {"verification": {"agreement_quantile": 1.0}})
 
 
 def test_search_widens_with_the_uncertainty_and_finds_a_pose_beyond_the_matcher_range(world):
@@ -300,7 +305,7 @@ def test_search_widens_with_the_uncertainty_and_finds_a_pose_beyond_the_matcher_
 def test_failed_matches_widen_the_published_covariance_not_the_filter(world):
     """A scan of another place (a kidnap without the jump in odometry): the match fails as weak, the
     published position std reaches failure_doubt_m at once and grows per failure, the filter's own
-    covariance does not; loss after lost_after_failures."""
+    covariance does not; loss after health.lost_after_failures."""
     rng = np.random.default_rng(4)
     truth = drive(20, Pose2(200.0, 300.0, 0.0))
     loc = make_localizer(world)

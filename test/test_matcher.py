@@ -178,7 +178,8 @@ def test_doppler_correction_puts_a_ring_back_around_the_sensor():
 def test_doppler_correction_follows_what_the_weights_were_trained_on(tmp_path):
     from radar_lidar_loc.errors import BadWeightsError
     from radar_lidar_loc.nn.tracking_net import training_doppler_beta
-    from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig, make_embedder
+    from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig
+    from radar_lidar_loc.tracking.scan_matching import make_embedder
 
     assert training_doppler_beta({"record": "config:\n  doppler_beta_s: 0.049\n"}) == 0.049
     assert training_doppler_beta({"record": "config:\n  epochs: 4\n"}) == 0.0  # older records
@@ -187,15 +188,15 @@ def test_doppler_correction_follows_what_the_weights_were_trained_on(tmp_path):
     # The shipped net (2026-12-15) was trained with the shift undone, as the handcrafted matcher
     # always gets it; a net trained without it gets uncorrected scans.
     assert make_embedder(LocalizerConfig()).doppler_corrected is True
-    assert Localizer(None, LocalizerConfig())._doppler_beta() == 0.049
+    assert Localizer(None, LocalizerConfig()).scan_matcher.doppler_beta_s == 0.049
     from radar_lidar_loc.nn.tracking_net import TrackingNet, save_tracking_net
 
     older = tmp_path / "uncorrected.pt"
     save_tracking_net(TrackingNet(), older, {"record": "config:\n  epochs: 4\n"})
-    assert Localizer(None, LocalizerConfig(weights=str(older)))._doppler_beta() == 0.0
+    assert Localizer(None, LocalizerConfig(weights=str(older))).scan_matcher.doppler_beta_s == 0.0
     hand = Localizer(None, LocalizerConfig(method="handcrafted"))
-    assert hand._doppler_beta() == 0.049
-    assert Localizer(None, LocalizerConfig(method="handcrafted", motion_compensation=False))._doppler_beta() == 0.0
+    assert hand.scan_matcher.doppler_beta_s == 0.049
+    assert Localizer(None, LocalizerConfig(method="handcrafted", motion_compensation=False)).scan_matcher.doppler_beta_s == 0.0
 
 
 def test_refined_peak_finds_a_minimum_between_grid_points():

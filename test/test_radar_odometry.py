@@ -13,8 +13,9 @@ from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.evaluation.metrics import relative_motion
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.radar import PolarScan
-from radar_lidar_loc.tracking.localizer import LocalizerConfig, make_embedder
+from radar_lidar_loc.tracking.localizer import LocalizerConfig
 from radar_lidar_loc.tracking.radar_odometry import RadarOdometry, RadarOdometryConfig
+from radar_lidar_loc.tracking.scan_matching import make_embedder
 
 
 @pytest.fixture(scope="module")

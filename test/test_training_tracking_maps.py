@@ -11,7 +11,7 @@ from tracking_fixtures import WorldMap, make_world
 
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
-from radar_lidar_loc.tracking.localizer import binary_window
+from radar_lidar_loc.tracking.map_window import binary_window
 from radar_lidar_loc.training.tracking import BuiltMapSampler, parse_map_stores
 
 

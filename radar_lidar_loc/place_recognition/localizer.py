@@ -6,7 +6,7 @@ submaps, cached in the map store keyed by the weights' hash) -> yaw of each cand
 circular correlation of the embeddings -> a confidence test (distance and distinctiveness of the
 best match against the best candidate elsewhere on the map) -> pose and covariance.
 
-With a `verifier` (a tracking `Localizer`, whose `verify_hypotheses` matches the scan against the
+With a `verifier` (`tracking.verification.HypothesisVerifier`, which matches the scan against the
 map window at each of the top candidates with the tracking matcher), the verified place replaces the
 descriptor's answer and its confidence test: the answer is confident only when one place is
 verified, and its pose and covariance are those of the match.
@@ -186,9 +186,10 @@ class GlobalLocalizer:
             poses and lidar ring x sector images).
         weights: a place-recognition weights file; None = the shipped one.
         config: `GlobalLocalizerConfig`.
-        verifier: None, or anything with `verify_hypotheses(scan, GlobalPose, velocity) -> (Pose2, cov) | None`,
-            `last_verification` (str) and `base_to_radar` (a `tracking.Localizer` on the same map):
-            `localize` then answers with the verified place only.
+        verifier: None, or a `tracking.verification.HypothesisVerifier` on the same map (anything
+            with `verify(scan, GlobalPose, velocity) -> Verdict` and `base_to_radar`; build it with
+            `tracking.localizer.make_verifier` from the tracker's configuration): `localize` then
+            answers with the verified place only.
     """
 
     def __init__(self, map_store, weights: str | Path | None = None,
@@ -250,16 +251,15 @@ class GlobalLocalizer:
         v = self.verifier
         if v.base_to_radar != base_to_radar:
             raise BadInputError(f"the verifier's radar mounting {v.base_to_radar} differs from {base_to_radar}")
-        verified = v.verify_hypotheses(scan, gp, velocity)
+        verdict = v.verify(scan, gp, velocity)
         ms = (time.perf_counter() - t0) * 1e3
-        if verified is None:
+        if not verdict.accepted:
             cfg = self.config
             cov = np.diag([cfg.unconfident_sigma_xy_m**2] * 2 + [math.radians(cfg.unconfident_sigma_yaw_deg) ** 2])
-            return GlobalPose(gp.pose, cov, gp.score, False, "no confident match: " + v.last_verification,
+            return GlobalPose(gp.pose, cov, gp.score, False, "no confident match: " + verdict.text,
                               gp.candidates, ms)
-        pose, cov = verified
-        return GlobalPose(pose, np.asarray(cov, dtype=np.float64), gp.score, True, v.last_verification,
-                          gp.candidates, ms)
+        return GlobalPose(verdict.pose, np.asarray(verdict.covariance, dtype=np.float64), gp.score, True,
+                          verdict.text, gp.candidates, ms)
 
     def localize_image(self, image: np.ndarray, base_to_radar: Pose2 = Pose2(), t0: float | None = None) -> GlobalPose:
         """As `localize`, from a radar ring x sector image (rings, sectors) in the radar frame."""

@@ -27,7 +27,7 @@ from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.nn.tracking_net import TrackingNet, TrackingNetSpec
 from radar_lidar_loc.tracking.bev import radar_bev
-from radar_lidar_loc.tracking.localizer import LocalizerConfig, binary_window
+from radar_lidar_loc.tracking.map_window import MapWindowConfig, binary_window
 from radar_lidar_loc.tracking.matcher import MatcherConfig, candidate_distances, posterior
 
 EVAL_SEED_MIN = 1000
@@ -86,16 +86,16 @@ class BuiltMapSampler:
     a store made by `rll build-map` holds what the mapping drive's lidar saw, which is what the
     localizer matches against. Places are drawn along that drive (its keyframes, both headings);
     radar is simulated by the generator as usual. `store` is a `MapStore` of the same world.
-    Windows are binarised with the localizer's defaults (`LocalizerConfig.map_supersample`,
-    `map_threshold`), so training sees what tracking will.
+    Windows are binarised with the localizer's defaults (`MapWindowConfig`: `localizer.map_window.*`),
+    so training sees what tracking will.
     """
 
     def __init__(self, gen, store) -> None:
         self.gen, self.store = gen, store
         self.base_to_radar = getattr(gen, "base_to_radar", Pose2())
         self._poses = store.keyframe_data().poses  # (K, 3) base_link in map
-        lc = LocalizerConfig()
-        self._supersample, self._threshold = lc.map_supersample, lc.map_threshold
+        wc = MapWindowConfig()
+        self._supersample, self._threshold = wc.supersample, wc.threshold
 
     def _pose(self, k: int, flip: bool) -> Pose2:
         x, y, yaw = (float(v) for v in self._poses[k])

@@ -1,0 +1,187 @@
+"""Verification of global-localization hypotheses with the tracking matcher.
+
+A global answer (`GlobalPose`: its pose, then its other candidates, up to `candidates` distinct
+places) is checked place by place: the map window at the place, the scan matched there (once more
+from the matched pose when the first match lands at the search edge). A place passes with a match
+off the edge and confidence at the bar: `min_confidence` (the global localizer's own), or `ratio`
+x the track's running confidence baseline where that is lower. The best passing place is the
+answer at its *matched* pose, with the match covariance (plus 0.5 m / 1 deg: the filter settles
+over the next scans), unless another place more than `separation_m` away (passing or not) comes
+within `ambiguity_ratio` of its confidence: the answer is ambiguous. Among such equally confident
+places, the one whose strongest radar returns lie on the map best out to `agreement_radius_m`
+(`tracking.map_agreement`, beyond the matcher's disc) is the answer when every other one reaches
+less than `agreement_ratio` of its agreement and it clears the bar itself: a confident but wrong
+global pose is thus refused. The tracker (`Localizer`, on every global answer) and the global
+localizer (`GlobalLocalizer`'s verifier) use this one class.
+
+Frames: poses are base_link in `map`; velocities base_link's (vx m/s, vy m/s, wz rad/s) in its own
+frame during the scan (for the de-skew).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from radar_lidar_loc.errors import BadInputError
+from radar_lidar_loc.geometry import Pose2
+from radar_lidar_loc.radar import PolarScan
+from radar_lidar_loc.tracking.map_agreement import map_agreement, strong_returns
+from radar_lidar_loc.tracking.scan_matching import ScanMatcher
+
+VERIFIED = "verified"
+NONE_VERIFIED = "none_verified"
+AMBIGUOUS = "ambiguous"
+AGREEMENT_BELOW_BAR = "agreement_below_bar"  # the place the map agrees with best is below the bar
+
+
+@dataclass
+class VerificationConfig:
+    """Settings of `HypothesisVerifier` (module docstring)."""
+
+    # Validation-seed drives: 15 places from the descriptor's top 40 found the right place more
+    # often than 10, also as the rival that stops a wrong answer (docs/place_recognition.md).
+    candidates: int = 15
+    ratio: float = 0.7
+    min_confidence: float = 0.5
+    separation_m: float = 10.0
+    ambiguity_ratio: float = 0.8
+    agreement_ratio: float = 0.9  # 0 = confidence alone decides
+    agreement_radius_m: float = 100.0
+    agreement_quantile: float = 0.97
+    agreement_tolerance_px: int = 1
+
+    def __post_init__(self) -> None:
+        if self.candidates < 1:
+            raise BadInputError(f"parameter 'verification.candidates' must be >= 1, got {self.candidates}")
+        for name in ("ratio", "min_confidence"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise BadInputError(f"parameter 'verification.{name}' must be in [0, 1), got {getattr(self, name)}")
+        if not 0.0 < self.ambiguity_ratio <= 1.0:
+            raise BadInputError(f"parameter 'verification.ambiguity_ratio' must be in (0, 1], got {self.ambiguity_ratio}")
+        if not 0.0 <= self.agreement_ratio <= 1.0:
+            raise BadInputError(f"parameter 'verification.agreement_ratio' must be in [0, 1], got {self.agreement_ratio}")
+        if self.separation_m <= 0 or self.agreement_radius_m <= 0 or not 0.0 < self.agreement_quantile < 1.0 \
+                or self.agreement_tolerance_px < 0:
+            raise BadInputError("parameters 'verification.separation_m' > 0, 'agreement_radius_m' > 0, "
+                                "'agreement_quantile' in (0, 1) and 'agreement_tolerance_px' >= 0 are needed")
+
+    def bar(self, baseline: float) -> float:
+        """Confidence a verified place (and, while lost or on probation, a match) needs: the global
+        localizer's own `min_confidence`, lower on drives whose matches are generally weaker (`ratio`
+        x the running baseline; nan = none yet). A bar above the global localizer's refused right
+        answers on streets that match less well than the baseline's."""
+        if math.isnan(baseline):
+            return self.min_confidence
+        return min(self.ratio * baseline, self.min_confidence)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What verification made of a global answer.
+
+    outcome: VERIFIED, NONE_VERIFIED, AMBIGUOUS or AGREEMENT_BELOW_BAR; need: the confidence bar;
+    notes: one entry per place checked (and the map agreements when they decided); pose,
+    covariance: the verified base_link pose in map and its 3x3 covariance (None unless verified);
+    confidence: the chosen place's match confidence (nan when none matched off the edge);
+    rivals: places that made it ambiguous.
+    """
+
+    outcome: str
+    need: float
+    notes: tuple[str, ...]
+    pose: Pose2 | None = None
+    covariance: np.ndarray | None = None
+    confidence: float = float("nan")
+    rivals: int = 0
+
+    @property
+    def accepted(self) -> bool:
+        return self.outcome == VERIFIED
+
+    @property
+    def text(self) -> str:
+        """One line for logs and /diagnostics."""
+        places = "; ".join(self.notes)
+        if self.outcome == VERIFIED:
+            return f"verified (need confidence >= {self.need:.2f}): {places}"
+        if self.outcome == AMBIGUOUS:
+            return f"ambiguous: {self.rivals + 1} places match (need confidence >= {self.need:.2f}): {places}"
+        if self.outcome == AGREEMENT_BELOW_BAR:
+            return (f"no hypothesis verified: the place that agrees best with the map has confidence "
+                    f"{self.confidence:.2f} < {self.need:.2f}: {places}")
+        return f"no hypothesis verified (need confidence >= {self.need:.2f}): {places}"
+
+
+class HypothesisVerifier:
+    """Checks global answers against the map with a `ScanMatcher` (module docstring)."""
+
+    def __init__(self, scan_matcher: ScanMatcher, cfg: VerificationConfig | None = None) -> None:
+        self.scan_matcher = scan_matcher
+        self.cfg = cfg or VerificationConfig()
+
+    @property
+    def base_to_radar(self) -> Pose2:
+        return self.scan_matcher.base_to_radar
+
+    def hypotheses(self, gp) -> list[Pose2]:
+        """The global answer and its other candidates, one per place (2 m apart), best first."""
+        poses = [gp.pose] + [c[2] for c in getattr(gp, "candidates", ()) or ()]
+        out: list[Pose2] = []
+        for p in poses:
+            if all(p.distance(q) > 2.0 for q in out):
+                out.append(p)
+            if len(out) >= self.cfg.candidates:
+                break
+        return out
+
+    def verify(self, scan: PolarScan, gp, velocity=None, baseline: float = float("nan")) -> Verdict:
+        """Check `gp`'s hypotheses on `scan` (taken at `velocity`, None = standing; `baseline`: the
+        track's running match confidence, nan = none) -> the verdict."""
+        sm, c = self.scan_matcher, self.cfg
+        velocity = (0.0, 0.0, 0.0) if velocity is None else velocity
+        need = c.bar(baseline)
+        matched = []  # (confidence, base pose, covariance, matched radar pose) of every match off the edge
+        notes = []
+        bev = sm.bev(scan, sm.cfg.radar_px, velocity)  # one scan: one BEV for every place
+        for hyp in self.hypotheses(gp):
+            if not sm.covers(hyp):
+                notes.append(f"({hyp.x:.1f}, {hyp.y:.1f}): no map there yet")
+                continue
+            match, pose, cov = sm.match_at(bev, hyp, refine=True)
+            notes.append(f"({hyp.x:.1f}, {hyp.y:.1f}): confidence {match.confidence:.2f}"
+                         + (" at edge" if match.at_edge else ""))
+            if not match.at_edge:
+                matched.append((match.confidence, pose, cov, match.pose))
+        sm.clear()  # the anchor is at the last hypothesis: the track refetches its own
+        matched.sort(key=lambda t: -t[0])
+        if not matched or matched[0][0] < need:
+            return Verdict(NONE_VERIFIED, need, tuple(notes), confidence=matched[0][0] if matched else float("nan"))
+        best = matched[0]
+        # Rivals need not pass the bar themselves: a place elsewhere that fits nearly as well makes
+        # the answer ambiguous either way (else raising the bar turns refusals into wrong answers).
+        rivals = [t for t in matched[1:] if t[1].distance(best[1]) > c.separation_m
+                  and t[0] >= c.ambiguity_ratio * best[0]]
+        if rivals and c.agreement_ratio > 0:
+            # Places that match the matcher's disc about equally: the one whose strong returns lie on
+            # the map clearly best out to agreement_radius_m is the answer (if it clears the bar).
+            group = [best, *rivals]
+            half = int(math.ceil(c.agreement_radius_m / sm.cfg.resolution_m))
+            strong = strong_returns(sm.bev(scan, 2 * half, velocity), c.agreement_quantile)
+            agreement = [map_agreement(strong, sm.window(t[3], strong.shape[0]), c.agreement_tolerance_px)
+                         for t in group]
+            notes.append("map agreement " + ", ".join(f"({t[1].x:.1f}, {t[1].y:.1f}) {a:.2f}"
+                                                      for t, a in zip(group, agreement, strict=True)))
+            k = int(np.argmax(agreement))
+            best = group[k]
+            rivals = [t for t, a in zip(group, agreement, strict=True)
+                      if t is not best and t[1].distance(best[1]) > c.separation_m
+                      and a >= c.agreement_ratio * agreement[k]]
+            if best[0] < need:
+                return Verdict(AGREEMENT_BELOW_BAR, need, tuple(notes), confidence=best[0])
+        if rivals:
+            return Verdict(AMBIGUOUS, need, tuple(notes), confidence=best[0], rivals=len(rivals))
+        cov = best[2] + np.diag([0.25, 0.25, math.radians(1.0) ** 2])
+        return Verdict(VERIFIED, need, tuple(notes), best[1], cov, best[0])
