@@ -27,8 +27,9 @@ def _run(live_drive, tmp_path, **kw) -> dict:
 @pytest.mark.slow
 @pytest.mark.live_load
 def test_kidnap_is_declared_at_once_and_recovered_through_the_global_localizer(live_drive, tmp_path):
-    # 22 s ahead along the drive: > 100 m away at once, with the odometry going on without a jump.
-    f = _run(live_drive, tmp_path, kidnap=(8.0, 22.0))
+    # 24 s ahead along the drive: > 100 m away at once (106 m on this drive since drives follow a
+    # bicycle model), with the odometry going on without a jump.
+    f = _run(live_drive, tmp_path, kidnap=(8.0, 24.0))
     k = f["kidnap"]
     assert k["jump_m"] >= 100.0, k
     assert k["first_pose_after_jump_error_m"] >= 100.0, k  # the jump reached the tracker
