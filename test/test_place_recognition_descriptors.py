@@ -9,11 +9,9 @@ import pytest
 import torch
 from conftest import oxford_scan_paths
 
+from radar_lidar_loc.nn.fft_descriptor import fft_descriptor
 from radar_lidar_loc.nn.place_recognition_net import PlaceRecognitionNet
-from radar_lidar_loc.place_recognition.descriptors import (
-    estimate_yaw,
-    fft_descriptor,
-)
+from radar_lidar_loc.place_recognition.descriptors import estimate_yaw
 from radar_lidar_loc.place_recognition.index import DescriptorIndex
 from radar_lidar_loc.radar import PolarScan
 

@@ -2,7 +2,7 @@
 
 One U-Net, the same weights for radar and lidar, maps a ring x sector image (rings, sectors) to a
 one-channel embedding of the same shape; `descriptor()` turns embeddings into unit-norm |FFT2|
-descriptors (radar_lidar_loc.place_recognition.descriptors). Convolutions pad circularly, so the
+descriptors (radar_lidar_loc.nn.fft_descriptor). Convolutions pad circularly, so the
 network commutes with a circular shift along sectors (a yaw) up to the pooling grid.
 """
 
@@ -13,8 +13,8 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
+from radar_lidar_loc.nn.fft_descriptor import DESCRIPTOR_SIZE, fft_descriptor
 from radar_lidar_loc.nn.unet import UNet
-from radar_lidar_loc.place_recognition.descriptors import DESCRIPTOR_SIZE, fft_descriptor
 
 
 @dataclass(frozen=True)
