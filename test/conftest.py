@@ -26,7 +26,7 @@ def oxford_scan_paths() -> list[Path]:
 def ros_env() -> dict[str, str]:
     """Environment for ROS processes of one test: the nodes' own (loopback only, the large-message
     DDS profile, one torch thread) on a domain of the test's own."""
-    from radar_lidar_loc.launching import ros_environment
+    from radar_lidar_loc.ros.launching import ros_environment
 
     return ros_environment(random.randint(1, 100))
 

@@ -76,7 +76,7 @@ def _run_folder(out: Path) -> Path:
 def _live_run(query: Path, map_dir: Path, run_dir: Path, rate: float) -> tuple[Path, float]:
     """Nodes as separate processes, the player, the recorder; returns the recorder's CSV path."""
     from radar_lidar_loc.datasets.session import Session
-    from radar_lidar_loc.launching import ProcessGroup, ros_environment
+    from radar_lidar_loc.ros.launching import ProcessGroup, ros_environment
 
     info = Session(query).info
     ext = info.base_to_radar

@@ -80,7 +80,7 @@ def run_live(session: Path, map_dir: Path, out_dir: Path, cfg: LiveRunConfig) ->
     also written to `out_dir/live.json` (the recording to `out_dir/replay.json`, logs to
     `out_dir/logs`)."""
     from radar_lidar_loc.datasets.session import Session
-    from radar_lidar_loc.launching import ProcessGroup, ros_environment
+    from radar_lidar_loc.ros.launching import ProcessGroup, ros_environment
 
     out_dir.mkdir(parents=True, exist_ok=True)
     ext = Session(session).info.base_to_radar

@@ -44,15 +44,9 @@ from sensor_msgs.msg import Image
 from radar_lidar_loc.datasets.session import TOPIC_ODOM, TOPIC_RADAR, Session
 from radar_lidar_loc.errors import BadInputError, RllError
 from radar_lidar_loc.geometry import Pose2, interpolate_poses, yaw_to_quaternion
-from radar_lidar_loc.launching import use_large_message_profile
-from radar_lidar_loc.ros.common import (
-    ns_to_stamp,
-    pose_from_msg,
-    pose_to_msg,
-    reliable_qos,
-    sensor_qos,
-    stamp_to_ns,
-)
+from radar_lidar_loc.ros.conversions import ns_to_stamp, pose_from_msg, pose_to_msg, stamp_to_ns
+from radar_lidar_loc.ros.launching import use_large_message_profile
+from radar_lidar_loc.ros.qos import reliable_qos, sensor_qos
 
 CLOCK_PERIOD_S = 0.01
 

@@ -6,7 +6,7 @@ Subscribes `/radar/polar` (`sensor_msgs/Image`, layout from `radar.layout`; also
 `/global_localization/pose` (`PoseWithCovarianceStamped`, frame `map`, reliable + transient_local)
 with the covariance of the match. An unconfident match is never published as a pose: the Trigger
 response says `success: false` with the reason, `/diagnostics` says so, and the node keeps trying on
-the following scans. With `verify` (default), the top `verify_candidates` places are checked with
+the following scans. With `verify` (default), the top `tracking.verification.candidates` places are checked with
 the tracking matcher against the map (`GlobalLocalizer`'s verifier, docs/place_recognition.md) and
 only a verified place is published, with the match's covariance. Bad scans are rejected with a
 throttled log line and counted. Missing map or bad weights: one clear line and exit code 1 at start.
@@ -33,55 +33,43 @@ from dataclasses import dataclass, field
 
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from sensor_msgs.msg import CompressedImage, Image
 from std_srvs.srv import Trigger
 
 from radar_lidar_loc.errors import BadInputError, RllError
-from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.nn.weights import load_weights
 from radar_lidar_loc.place_recognition.localizer import SHIPPED_WEIGHTS, GlobalLocalizerConfig
 from radar_lidar_loc.place_recognition.sequence import VELOCITY_WINDOW_S, SequenceConfig, SequenceLocalizer
 from radar_lidar_loc.radar import PolarScan, RadarInputConfig
-from radar_lidar_loc.ros.common import (
-    ODOM_MAX_GAP_NS,
-    ODOM_QOS,
-    DiagnosticsReporter,
-    OdometryHistory,
-    ThrottledLog,
-    declare_config,
-    latched_qos,
-    ns_to_stamp,
-    pose_to_msg,
-    run_node,
-    scan_from_compressed_msg,
-    scan_from_image_msg,
-    sensor_qos,
-    stamp_to_ns,
-)
+from radar_lidar_loc.ros.conversions import ns_to_stamp, odom_from_msg, pose_to_msg
+from radar_lidar_loc.ros.diagnostics import DiagnosticsReporter, ThrottledLog
+from radar_lidar_loc.ros.node_main import run_node
+from radar_lidar_loc.ros.parameters import declare_config
+from radar_lidar_loc.ros.qos import ODOM_QOS, latched_qos, sensor_qos
+from radar_lidar_loc.ros.radar_input import RadarInput, RadarMountConfig
+from radar_lidar_loc.tracking.inputs import ODOM_MAX_GAP_NS, OdometryHistory
+from radar_lidar_loc.tracking.localizer import LocalizerConfig
 
 
 @dataclass
-class GlobalLocalizerNodeConfig:
+class GlobalLocalizerNodeConfig(RadarMountConfig):
     """Parameters of the global_localizer node (config/global_localizer.yaml).
 
     map_dir: map store directory (required). weights: place-recognition weights file ('' = the
-    shipped ones). base_to_radar_*: pose of the radar in base_link (m, rad). retry_until_confident:
+    shipped ones). base_to_radar_* (`RadarMountConfig`): pose of the radar in base_link (m, rad). retry_until_confident:
     after an unconfident answer, try again on each following scan until one is confident.
-    verify: check the top candidates with the tracking matcher (`tracking_weights`, '' = shipped)
-    and publish only a verified place; verify_candidates: how many distinct places are checked
-    (~0.1 s each on a 2-core CPU). use_sequence: with odometry on /odom, answer from a sequence of
+    verify: check the top candidates with the tracking matcher and publish only a verified place;
+    tracking: the tracker's own `localizer` configuration (the same `LocalizerConfig`, parameters
+    `tracking.*` here), so both verify alike: `tracking.weights` ('' = shipped),
+    `tracking.verification.candidates` distinct places checked (~0.1 s each on a 2-core CPU), and
+    the rest of `tracking.verification.*`. use_sequence: with odometry on /odom, answer from a sequence of
     scans once it is full (`sequence`: its `SequenceConfig`).
     """
 
     map_dir: str = ""
     weights: str = ""
     verify: bool = True
-    verify_candidates: int = 15
-    tracking_weights: str = ""
+    tracking: LocalizerConfig = field(default_factory=LocalizerConfig)
     radar: RadarInputConfig = field(default_factory=RadarInputConfig)
-    base_to_radar_x: float = 0.0
-    base_to_radar_y: float = 0.0
-    base_to_radar_yaw: float = 0.0
     retry_until_confident: bool = True
     localizer: GlobalLocalizerConfig = field(default_factory=GlobalLocalizerConfig)
     use_sequence: bool = True
@@ -91,12 +79,13 @@ class GlobalLocalizerNodeConfig:
         if not self.map_dir:
             raise BadInputError("parameter 'map_dir' is empty: pass the map store directory "
                                 "(--ros-args -p map_dir:=/path/to/MAP)")
-        for name in ("base_to_radar_x", "base_to_radar_y", "base_to_radar_yaw"):
-            if not math.isfinite(getattr(self, name)):
-                raise BadInputError(f"parameter '{name}' must be finite")
-        if self.verify and not 1 <= self.verify_candidates <= self.localizer.top_k:
-            raise BadInputError(f"parameter 'verify_candidates' must be in [1, localizer.top_k = "
-                                f"{self.localizer.top_k}], got {self.verify_candidates}")
+        super().__post_init__()
+        if self.verify and self.tracking.method == "odometry_only":
+            raise BadInputError("parameter 'tracking.method' is 'odometry_only': verification needs a matcher "
+                                "(shared_embedding or handcrafted), or set verify:=false")
+        if self.verify and not self.tracking.verification.candidates <= self.localizer.top_k:
+            raise BadInputError(f"parameter 'tracking.verification.candidates' must be <= localizer.top_k = "
+                                f"{self.localizer.top_k}, got {self.tracking.verification.candidates}")
 
 
 class GlobalLocalizerNode:
@@ -110,8 +99,7 @@ class GlobalLocalizerNode:
 
         self.node = Node("global_localizer")
         self.cfg: GlobalLocalizerNodeConfig = declare_config(self.node, GlobalLocalizerNodeConfig)
-        self.params = self.cfg.radar.params()
-        self.base_to_radar = Pose2(self.cfg.base_to_radar_x, self.cfg.base_to_radar_y, self.cfg.base_to_radar_yaw)
+        self.base_to_radar = self.cfg.base_to_radar()
         t0 = time.perf_counter()
         # Weights first: a bad weights file is reported even when the map is also wrong.
         load_weights(self.cfg.weights or SHIPPED_WEIGHTS)
@@ -121,12 +109,10 @@ class GlobalLocalizerNode:
         self.store = store
         verifier = None
         if self.cfg.verify:
-            from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig
+            from radar_lidar_loc.tracking.localizer import make_verifier
 
-            verifier = Localizer(store, LocalizerConfig(weights=self.cfg.tracking_weights,
-                                                        verify_candidates=self.cfg.verify_candidates),
-                                 base_to_radar=self.base_to_radar)
-            verifier.warm_up()
+            verifier = make_verifier(store, self.cfg.tracking, self.base_to_radar)
+            verifier.scan_matcher.warm_up()
         self.localizer = GlobalLocalizer(store, self.cfg.weights or None, self.cfg.localizer, verifier)
         self.log = ThrottledLog(self.node, 5.0)
         self.diag = DiagnosticsReporter(self.node, "global localization")
@@ -138,11 +124,11 @@ class GlobalLocalizerNode:
         self.diag.set("bad_tiles", 0)
         self.diag.set("keyframes", len(self.localizer))
         self.diag.set("weights_hash", self.localizer.model.hash)
-        self.diag.set("verify_candidates", self.cfg.verify_candidates if self.cfg.verify else 0)
+        self.diag.set("verify_candidates", self.cfg.tracking.verification.candidates if self.cfg.verify else 0)
         self._status(*self._last_status)
         self.pub = self.node.create_publisher(PoseWithCovarianceStamped, "/global_localization/pose", latched_qos())
-        self.node.create_subscription(Image, "/radar/polar", self._on_image, sensor_qos())
-        self.node.create_subscription(CompressedImage, "/radar/polar/compressed", self._on_compressed, sensor_qos())
+        self.radar_input = RadarInput(self.node, self.cfg.radar, self.diag, self.log, self._on_radar_scan,
+                                      sensor_qos())
         self.node.create_service(Trigger, "~/relocalize", self._on_relocalize)
         self._latest: tuple[int, PolarScan] | None = None
         self._pending = True  # localize on the first scan
@@ -162,26 +148,8 @@ class GlobalLocalizerNode:
             f"{time.perf_counter() - t0:.1f} s; waiting for /radar/polar")
 
     # ------------------------------------------------------------------ input
-    def _on_image(self, msg: Image) -> None:
-        self._handle(msg, scan_from_image_msg)
-
-    def _on_compressed(self, msg: CompressedImage) -> None:
-        self._handle(msg, scan_from_compressed_msg)
-
-    def _handle(self, msg, decode) -> None:
-        try:
-            stamp_ns = stamp_to_ns(msg.header.stamp)
-            if stamp_ns <= 0:
-                raise BadInputError(f"header.stamp is {stamp_ns} ns: set the driver's timestamps")
-            scan = decode(msg, self.cfg.radar.layout, self.params)
-            a, b = scan.shape
-            if a != self.params.azimuths or b != self.params.range_bins:
-                raise BadInputError(f"radar scan is {a} x {b}, parameters say {self.params.azimuths} azimuths x "
-                                    f"{self.params.range_bins} bins")
-        except BadInputError as exc:
-            self._reject(exc)
-            return
-        self.diag.count("scans_received")
+    def _on_radar_scan(self, stamp_ns: int, scan: PolarScan, _stamp_msg) -> None:
+        """A scan `RadarInput` accepted: the latest, into the sequence, localized when pending."""
         self._latest = (stamp_ns, scan)
         if self.sequence is not None:
             self._unpaired.append((stamp_ns, scan))
@@ -191,11 +159,12 @@ class GlobalLocalizerNode:
 
     def _on_odom(self, msg: Odometry) -> None:
         try:
-            self._odom.add_msg(msg)
+            stamp, pose = odom_from_msg(msg)
         except BadInputError as exc:
             self.diag.count("odom_rejected")
             self.log.warn("odom", f"rejected {exc}")
             return
+        self._odom.add(stamp, pose)
         self._pair()
 
     def _pair(self) -> None:
@@ -210,15 +179,10 @@ class GlobalLocalizerNode:
             try:
                 self.sequence.add(scan, pose)
             except BadInputError as exc:
-                self._reject(exc)
+                self.radar_input.reject(exc)
                 continue
             self._seq_newest = (stamp_ns, scan)
             self.diag.set("sequence_scans", len(self.sequence))
-
-    def _reject(self, exc: Exception) -> None:
-        self.diag.count("scans_rejected")
-        self.diag.set("last_rejection", str(exc))
-        self.log.warn("reject", f"rejected radar message: {exc}")
 
     # ------------------------------------------------------------------ localization
     def _localize(self) -> tuple[bool, str]:
@@ -262,7 +226,7 @@ class GlobalLocalizerNode:
                 result = self.localizer.localize(scan, self.base_to_radar)
             self._answered_stamp = stamp_ns
         except BadInputError as exc:
-            self._reject(exc)
+            self.radar_input.reject(exc)
             self._latest = None
             return False, f"the latest radar scan was rejected: {exc}"
         self.diag.count("localizations")

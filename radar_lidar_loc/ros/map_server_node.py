@@ -33,15 +33,11 @@ from rclpy.node import Node
 
 from radar_lidar_loc.errors import BadInputError, RllError
 from radar_lidar_loc.mapping.store import GridWindow, MapStore
-from radar_lidar_loc.ros.common import (
-    DiagnosticsReporter,
-    ThrottledLog,
-    declare_config,
-    latched_qos,
-    pose_from_msg,
-    reliable_qos,
-    run_node,
-)
+from radar_lidar_loc.ros.conversions import pose_from_msg
+from radar_lidar_loc.ros.diagnostics import DiagnosticsReporter, ThrottledLog
+from radar_lidar_loc.ros.node_main import run_node
+from radar_lidar_loc.ros.parameters import declare_config
+from radar_lidar_loc.ros.qos import latched_qos, reliable_qos
 
 
 @dataclass

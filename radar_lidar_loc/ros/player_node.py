@@ -27,8 +27,8 @@ from rclpy.node import Node
 from radar_lidar_loc.commands.play import add_arguments as add_player_arguments
 from radar_lidar_loc.datasets.session import TOPIC_LIDAR, TOPIC_RADAR, Session
 from radar_lidar_loc.errors import BadInputError, RllError
-from radar_lidar_loc.launching import use_large_message_profile
-from radar_lidar_loc.ros.common import reliable_qos, sensor_qos
+from radar_lidar_loc.ros.launching import use_large_message_profile
+from radar_lidar_loc.ros.qos import reliable_qos, sensor_qos
 
 SENSOR_TOPICS = (TOPIC_RADAR, TOPIC_LIDAR)
 CLOCK_PERIOD_S = 0.01  # /clock at 100 Hz of wall time between messages

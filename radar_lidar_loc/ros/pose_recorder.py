@@ -17,7 +17,8 @@ import rclpy
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
 
-from radar_lidar_loc.ros.common import pose_from_msg, reliable_qos, stamp_to_ns
+from radar_lidar_loc.ros.conversions import pose_from_msg, stamp_to_ns
+from radar_lidar_loc.ros.qos import reliable_qos
 
 
 class PoseRecorder(Node):

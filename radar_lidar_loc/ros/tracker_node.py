@@ -2,8 +2,8 @@
 
 Subscribes
 - `/radar/polar` (`sensor_msgs/Image`) and `/radar/polar/compressed` (`CompressedImage`, PNG),
-  layout from `radar.layout`, sensor-data QoS. Every message is decoded by the offline code
-  (`radar.decode_image` / `decode_png`); a bad one is rejected with one throttled log line naming
+  layout from `radar.layout`, sensor-data QoS. Every message goes through `ros.radar_input` and is
+  decoded by the offline code (`radar.decode_image` / `decode_png`); a bad one is rejected with one throttled log line naming
   the field and value, counted in `/diagnostics`, and the node keeps running.
 - `/odom` (`nav_msgs/Odometry`, optional): wheel odometry, interpolated at each scan's stamp
   (deep best-effort queue, so nothing is dropped while a scan is being tracked). While odometry is
@@ -25,7 +25,7 @@ Subscribes
   used up to `global_pose_max_age_s` after its stamp, or up to `global_pose_max_carry_s` when
   odometry carries it to the scan (the global localizer's verification takes 0.5-5 s). While lost,
   and while waiting for an initial pose after a global pose could not be used, the node calls
-  `global_localizer_service` every `localizer.relocalize_every` scans.
+  `global_localizer_service` every `localizer.relocalization.every` scans.
 - `/map/local` (`nav_msgs/OccupancyGrid`, transient_local): the map around the vehicle (or
   `map_dir` to read a map store directly).
 Publishes `/radar_pose` (`PoseWithCovarianceStamped`, frame `map`, reliable), `/radar_odom`
@@ -51,30 +51,18 @@ from dataclasses import dataclass, field
 import numpy as np
 from geometry_msgs.msg import PointStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import OccupancyGrid, Odometry
-from sensor_msgs.msg import CompressedImage, Image
 from std_srvs.srv import Trigger
 
 from radar_lidar_loc.errors import BadInputError, RllError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.radar import PolarScan, RadarInputConfig
-from radar_lidar_loc.ros.common import (
-    ODOM_MAX_GAP_NS,
-    ODOM_QOS,
-    DiagnosticsReporter,
-    OdometryHistory,
-    ThrottledLog,
-    declare_config,
-    latched_qos,
-    latest_sensor_qos,
-    ns_to_stamp,
-    pose_from_msg,
-    pose_to_msg,
-    reliable_qos,
-    run_node,
-    scan_from_compressed_msg,
-    scan_from_image_msg,
-    stamp_to_ns,
-)
+from radar_lidar_loc.ros.conversions import odom_from_msg, pose_from_msg, pose_to_msg, stamp_to_ns
+from radar_lidar_loc.ros.diagnostics import DiagnosticsReporter, ThrottledLog
+from radar_lidar_loc.ros.node_main import run_node
+from radar_lidar_loc.ros.parameters import declare_config
+from radar_lidar_loc.ros.qos import ODOM_QOS, latched_qos, latest_sensor_qos, reliable_qos
+from radar_lidar_loc.ros.radar_input import RadarInput, RadarMountConfig
+from radar_lidar_loc.tracking.inputs import ODOM_MAX_GAP_NS, OdometryHistory, TopicGlobalLocalizer
 from radar_lidar_loc.tracking.localizer import (
     PRIOR_CONSTANT_VELOCITY,
     PRIOR_RADAR,
@@ -92,16 +80,14 @@ _PRIOR_TEXT = {PRIOR_WHEEL: "wheel odometry (/odom)",
 
 
 @dataclass
-class TrackerNodeConfig:
-    """Parameters of the tracker node (see config/tracker.yaml)."""
+class TrackerNodeConfig(RadarMountConfig):
+    """Parameters of the tracker node (see config/tracker.yaml); `base_to_radar_*` from
+    `RadarMountConfig`."""
 
     radar: RadarInputConfig = field(default_factory=RadarInputConfig)
     localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
     time_jump_threshold_s: float = 1.0
     map_dir: str = ""
-    base_to_radar_x: float = 0.0
-    base_to_radar_y: float = 0.0
-    base_to_radar_yaw: float = 0.0
     publish_tf: bool = False
     global_pose_max_age_s: float = 2.0
     # An answer is carried by odometry as long as odometry covers the gap (a busy global localizer
@@ -126,72 +112,7 @@ class TrackerNodeConfig:
         if not 0 < self.global_pose_max_age_s <= self.global_pose_max_carry_s:
             raise BadInputError("parameters 'global_pose_max_age_s' > 0 and 'global_pose_max_carry_s' >= it are needed, "
                                 f"got {self.global_pose_max_age_s} and {self.global_pose_max_carry_s}")
-        if not all(math.isfinite(v) for v in (self.base_to_radar_x, self.base_to_radar_y, self.base_to_radar_yaw)):
-            raise BadInputError("parameters 'base_to_radar_*' must be finite")
-
-
-class TopicGlobalLocalizer:
-    """The `Localizer`'s global localizer, fed by `/global_localization/pose` messages.
-
-    `localize` hands out the newest pose not used before, carried to the scan's stamp: by
-    odometry (`odom_at(stamp_ns) -> Pose2 | None`) when it reaches both stamps, up to `max_carry_s`
-    apart, else only if the two stamps are within `max_age_s` (the global localizer node answers a
-    scan we also see). It answers None when it has nothing new (no answer yet, used already, too
-    old: `reason` says which): a used or stale answer is never checked again. With `covers(pose)
-    -> bool` (does the map source hold the map there?), an answer whose place the map does not
-    cover yet is kept unused and its carried pose left in `wanted`, so the map can be asked for.
-    """
-
-    def __init__(self, max_age_s: float, odom_at=None, max_carry_s: float | None = None, covers=None) -> None:
-        self.max_age_ns = int(max_age_s * 1e9)
-        self.max_carry_ns = int((max_carry_s if max_carry_s is not None else max_age_s) * 1e9)
-        self.latest: tuple[int, Pose2, np.ndarray] | None = None
-        self.used_stamp: int | None = None
-        self.scan_stamp_ns = 0
-        self.odom_at = odom_at
-        self.covers = covers
-        self.wanted: Pose2 | None = None
-        self.reason = "no /global_localization/pose received yet"
-
-    def offer(self, stamp_ns: int, pose: Pose2, cov: np.ndarray) -> None:
-        self.latest = (stamp_ns, pose, cov)
-
-    @property
-    def has_new(self) -> bool:
-        return self.latest is not None and self.latest[0] != self.used_stamp
-
-    def carried(self, stamp_ns: int) -> Pose2 | None:
-        """The newest unused answer carried to `stamp_ns`, or None (nothing new, or too old)."""
-        if not self.has_new:
-            self.reason = ("no /global_localization/pose received yet" if self.latest is None
-                           else "the latest global pose was used already")
-            return None
-        stamp, pose, _ = self.latest
-        age = abs(stamp_ns - stamp)
-        if stamp != stamp_ns and self.odom_at is not None:
-            o_g, o_s = self.odom_at(stamp), self.odom_at(stamp_ns)
-            if o_g is not None and o_s is not None and age <= self.max_carry_ns:
-                return pose @ (o_g.inverse() @ o_s)
-        if age > self.max_age_ns:
-            self.reason = (f"the latest global pose is {age * 1e-9:.1f} s from the scan and odometry does not "
-                           "carry it that far")
-            return None
-        return pose
-
-    def localize(self, scan: PolarScan, base_to_radar: Pose2 = Pose2()):
-        from radar_lidar_loc.place_recognition.localizer import GlobalPose
-
-        pose = self.carried(self.scan_stamp_ns)
-        if pose is None:
-            return None
-        if self.covers is not None and not self.covers(pose):
-            self.wanted = pose
-            self.reason = f"waiting for the map around the global pose ({pose.x:.1f}, {pose.y:.1f})"
-            return None
-        self.wanted = None
-        self.used_stamp = self.latest[0]
-        self.reason = "from /global_localization/pose"
-        return GlobalPose(pose, self.latest[2], 0.0, True, self.reason)
+        super().__post_init__()
 
 
 class TrackerNode:
@@ -202,7 +123,6 @@ class TrackerNode:
 
         self.node = Node("tracker")
         self.cfg: TrackerNodeConfig = declare_config(self.node, TrackerNodeConfig)
-        self.params = self.cfg.radar.params()
         self.log = ThrottledLog(self.node, 5.0)
         self.diag = DiagnosticsReporter(self.node, "radar input")
         for key in ("scans_received", "scans_rejected", "time_jumps", "initialposes_rejected", "odom_rejected",
@@ -211,7 +131,7 @@ class TrackerNode:
             self.diag.count(key, 0)
         self.diag.status(DiagnosticsReporter.WARN, "waiting for radar scans")
         self._last_stamp_ns: int | None = None
-        self.base_to_radar = Pose2(self.cfg.base_to_radar_x, self.cfg.base_to_radar_y, self.cfg.base_to_radar_yaw)
+        self.base_to_radar = self.cfg.base_to_radar()
         map_source = None
         if self.cfg.map_dir:
             from radar_lidar_loc.mapping.store import MapStore
@@ -220,8 +140,9 @@ class TrackerNode:
         self.global_source = TopicGlobalLocalizer(self.cfg.global_pose_max_age_s, self._carry_pose_at,
                                                   self.cfg.global_pose_max_carry_s, covers=self._covers)
         # The topic's answers are looked at on every scan (free when there is none); new ones are
-        # asked for every `localizer.relocalize_every` scans (`_ask_global_localizer`).
-        loc_cfg = dataclasses.replace(self.cfg.localizer, relocalize_every=1)
+        # asked for every `localizer.relocalization.every` scans (`_ask_global_localizer`).
+        loc_cfg = dataclasses.replace(self.cfg.localizer, relocalization=dataclasses.replace(
+            self.cfg.localizer.relocalization, every=1))
         self.localizer = Localizer(map_source, loc_cfg, self.global_source, base_to_radar=self.base_to_radar)
         self.localizer.warm_up()
         self.map_requester = MapRequester(self.cfg.map_request, self.localizer.map_radius_m())
@@ -245,9 +166,8 @@ class TrackerNode:
         self.map_request_pub = self.node.create_publisher(PointStamped, "/map/request", reliable_qos(5))
         # Only the newest scan is kept: when tracking falls behind (a busy CPU), older scans are
         # superseded instead of queued, and the filter predicts across the gap with odometry.
-        self.node.create_subscription(Image, "/radar/polar", self._on_image, latest_sensor_qos())
-        self.node.create_subscription(CompressedImage, "/radar/polar/compressed", self._on_compressed,
-                                      latest_sensor_qos())
+        self.radar_input = RadarInput(self.node, self.cfg.radar, self.diag, self.log, self._on_radar_scan,
+                                      latest_sensor_qos(), check_stamp=self._check_stamp)
         self.node.create_subscription(Odometry, "/odom", self._on_odom, ODOM_QOS)
         self.node.create_subscription(PoseWithCovarianceStamped, "/initialpose", self._on_initialpose, reliable_qos(5))
         self.node.create_subscription(PoseWithCovarianceStamped, "/global_localization/pose", self._on_global,
@@ -274,28 +194,11 @@ class TrackerNode:
             return None
         return tf2_ros.TransformBroadcaster(self.node)
 
-    def _on_image(self, msg: Image) -> None:
-        self._handle(msg, scan_from_image_msg)
-
-    def _on_compressed(self, msg: CompressedImage) -> None:
-        self._handle(msg, scan_from_compressed_msg)
-
-    def _handle(self, msg, decode) -> None:
-        t0 = time.perf_counter()
-        try:
-            stamp_ns = self._check_stamp(msg)
-            scan = decode(msg, self.cfg.radar.layout, self.params)
-            self._check_scan(scan)
-        except BadInputError as exc:
-            self.diag.count("scans_rejected")
-            self.diag.set("last_rejection", str(exc))
-            # Throttle per kind of problem (the message without its numbers), so each kind is logged.
-            self.log.warn(re.sub(r"[-0-9.]+", "#", str(exc)), f"rejected radar message: {exc}")
-            return
+    def _on_radar_scan(self, stamp_ns: int, scan: PolarScan, stamp_msg) -> None:
+        """A scan `RadarInput` accepted: skipped and stale scans counted, then `on_scan`."""
         last = self._last_stamp_ns
         self._last_stamp_ns = stamp_ns
-        self.diag.count("scans_received")
-        period_ns = 1e9 / self.params.rotation_hz
+        period_ns = 1e9 / self.radar_input.params.rotation_hz
         if last is not None and stamp_ns - last > 1.5 * period_ns:
             # Superseded in the subscription's one-deep queue while a scan was being tracked.
             self.diag.count("scans_skipped", int(round((stamp_ns - last) / period_ns)) - 1)
@@ -307,17 +210,18 @@ class TrackerNode:
             self.log.warn("stale", f"dropped a radar scan {(newest - stamp_ns) * 1e-9:.2f} s behind the odometry "
                                    f"(max_scan_age_s {self.cfg.max_scan_age_s}): the node is behind")
             return
-        self.diag.set("decode_ms", (time.perf_counter() - t0) * 1e3)
+        self.diag.set("decode_ms", self.radar_input.decode_ms)
         self.diag.set("last_scan_shape", f"{scan.shape[0]}x{scan.shape[1]}")
-        self.on_scan(stamp_ns, scan, msg.header.stamp)
+        self.on_scan(stamp_ns, scan, stamp_msg)
 
     def _on_odom(self, msg: Odometry) -> None:
         try:
-            stamp = self._odom.add_msg(msg)
+            stamp, pose = odom_from_msg(msg)
         except BadInputError as exc:
             self.diag.count("odom_rejected")
             self.log.warn("odom", f"rejected {exc}")
             return
+        self._odom.add(stamp, pose)
         if self._pending is not None and stamp >= self._pending[0]:
             self._flush_pending()  # the scan's stamp is bracketed now: interpolate, as offline
 
@@ -506,10 +410,10 @@ class TrackerNode:
 
     def _ask_global_localizer(self) -> None:
         """While lost (or without a usable initial pose): ask the global localizer node for a pose
-        every `relocalize_every` scans."""
+        every `localizer.relocalization.every` scans."""
         self._scans_since_reloc_call += 1
         busy = self._reloc_future is not None and not self._reloc_future.done()
-        if busy or self._scans_since_reloc_call < self.cfg.localizer.relocalize_every:
+        if busy or self._scans_since_reloc_call < self.cfg.localizer.relocalization.every:
             return
         now = time.monotonic()
         if self._reloc_future is not None and self._reloc_answered is None:
@@ -623,10 +527,9 @@ class TrackerNode:
         self._last_status = res.status
 
     # ------------------------------------------------------------------ checks
-    def _check_stamp(self, msg) -> int:
-        stamp_ns = stamp_to_ns(msg.header.stamp)
-        if stamp_ns <= 0:
-            raise BadInputError(f"header.stamp is {stamp_ns} ns: set the driver's timestamps")
+    def _check_stamp(self, stamp_ns: int) -> None:
+        """A radar stamp must be newer than the last; a jump back of `time_jump_threshold_s` or
+        more resets the node (a replay restarted), a smaller one is rejected (out of order)."""
         last = self._last_stamp_ns
         if last is not None and stamp_ns <= last:
             back_s = (last - stamp_ns) * 1e-9
@@ -635,14 +538,6 @@ class TrackerNode:
             self.diag.count("time_jumps")
             self.node.get_logger().warning(f"time jumped back by {back_s:.1f} s: resetting")
             self.reset()
-        return stamp_ns
-
-    def _check_scan(self, scan: PolarScan) -> None:
-        a, b = scan.shape
-        if a != self.params.azimuths:
-            raise BadInputError(f"radar scan has {a} azimuths, radar.azimuths is {self.params.azimuths}")
-        if b != self.params.range_bins:
-            raise BadInputError(f"radar scan has {b} range bins, radar.range_bins is {self.params.range_bins}")
 
     def reset(self) -> None:
         self._last_stamp_ns = None
@@ -660,4 +555,4 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-__all__ = ["TrackerNode", "TrackerNodeConfig", "main", "ns_to_stamp"]
+__all__ = ["TrackerNode", "TrackerNodeConfig", "main"]

@@ -39,7 +39,7 @@ def _rss_mb(pid: int) -> float:
 
 
 def _serve_and_measure(map_dir: Path, centres: list[tuple[float, float]], cache_tiles: int) -> dict:
-    from radar_lidar_loc.launching import ros_environment, ros_variables
+    from radar_lidar_loc.ros.launching import ros_environment, ros_variables
 
     env = ros_environment()
     proc = subprocess.Popen([sys.executable, "-m", "radar_lidar_loc.ros.map_server_node", "--ros-args",

@@ -36,7 +36,8 @@ def _measure(frames: list) -> tuple[dict[int, float], dict[int, float]]:
     from sensor_msgs.msg import Image
 
     from radar_lidar_loc.geometry import Pose2
-    from radar_lidar_loc.ros.common import image_msg_from_scan, ns_to_stamp, pose_to_msg, reliable_qos, stamp_to_ns
+    from radar_lidar_loc.ros.conversions import image_msg_from_scan, ns_to_stamp, pose_to_msg, stamp_to_ns
+    from radar_lidar_loc.ros.qos import reliable_qos
 
     rclpy.init()
     node = rclpy.create_node("bench_node_latency")
@@ -82,7 +83,7 @@ def register(bench, timeit) -> None:
         import numpy as np
 
         from radar_lidar_loc.datasets.session import Session
-        from radar_lidar_loc.launching import ros_environment, ros_variables
+        from radar_lidar_loc.ros.launching import ros_environment, ros_variables
 
         with tempfile.TemporaryDirectory() as tmpd:
             query, map_dir = _data(Path(tmpd))

@@ -19,7 +19,8 @@ import rclpy
 from sensor_msgs.msg import CompressedImage, Image
 
 from radar_lidar_loc.radar import PolarScan
-from radar_lidar_loc.ros.common import image_msg_from_scan, ns_to_stamp, reliable_qos
+from radar_lidar_loc.ros.conversions import image_msg_from_scan, ns_to_stamp
+from radar_lidar_loc.ros.qos import reliable_qos
 
 
 def main() -> int:

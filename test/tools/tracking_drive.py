@@ -27,7 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tracking_fixtures import RES, make_world, radar_scan  # noqa: E402
 
 from radar_lidar_loc.geometry import Pose2, yaw_to_quaternion  # noqa: E402
-from radar_lidar_loc.ros.common import image_msg_from_scan, latched_qos, ns_to_stamp, pose_to_msg, reliable_qos  # noqa: E402
+from radar_lidar_loc.ros.conversions import image_msg_from_scan, ns_to_stamp, pose_to_msg  # noqa: E402
+from radar_lidar_loc.ros.qos import latched_qos, reliable_qos  # noqa: E402
 
 
 def main() -> int:

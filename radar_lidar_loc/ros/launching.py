@@ -25,8 +25,8 @@ FASTDDS_PROFILE = "fastdds_large_messages.xml"
 
 def profile_path() -> Path:
     """The shipped Fast DDS profile (source tree or installed share directory)."""
-    here = Path(__file__).resolve().parent
-    for cand in (here.parent / "config" / FASTDDS_PROFILE,
+    repo = Path(__file__).resolve().parents[2]  # radar_lidar_loc/ros/launching.py -> the source tree
+    for cand in (repo / "config" / FASTDDS_PROFILE,
                  Path(sys.prefix) / "share" / "radar_lidar_loc" / "config" / FASTDDS_PROFILE):
         if cand.is_file():
             return cand
