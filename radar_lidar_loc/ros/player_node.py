@@ -24,10 +24,10 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from radar_lidar_loc.commands.play import add_arguments as add_player_arguments
 from radar_lidar_loc.datasets.session import TOPIC_LIDAR, TOPIC_RADAR, Session
 from radar_lidar_loc.errors import BadInputError, RllError
 from radar_lidar_loc.ros.launching import use_large_message_profile
+from radar_lidar_loc.ros.player_args import add_arguments as add_player_arguments
 from radar_lidar_loc.ros.qos import reliable_qos, sensor_qos
 
 SENSOR_TOPICS = (TOPIC_RADAR, TOPIC_LIDAR)
