@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from radar_lidar_loc.atomic_files import write_json
+
 REPO = Path(__file__).resolve().parents[1]
 OXFORD = REPO.parent / "shared" / "data" / "oxford-radar-sample" / "radar"
 BENCHES: list[tuple[str, Callable[[], dict]]] = []
@@ -101,8 +103,7 @@ def main() -> int:
             else:
                 print(f"{name:<18} {stage:<52} {json.dumps(r):>21}")
     path = Path(args.json)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(results, indent=2))
+    write_json(path, results)
     print(f"saved {path}")
     return 0
 

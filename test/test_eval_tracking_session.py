@@ -24,7 +24,10 @@ def test_eval_tracking_on_short_simulated_drive(tmp_path):
     assert set(res["methods"]) == {"shared_embedding", "odometry_only", "handcrafted"}
     for m in res["methods"].values():
         assert set(m) == {"rmse_translation_m", "rmse_rotation_deg", "max_translation_error_m", "lost_frames",
-                          "relocalizations", "runtime_ms", "on_map"}
+                          "relocalizations", "runtime_ms", "motion_priors", "on_map"}
+        # Every scan from the first ground-truth pose on is predicted; all but the first by wheel odometry.
+        assert sum(m["motion_priors"].values()) == res["frames"]
+        assert m["motion_priors"]["wheel_odometry"] == res["frames"] - 1
         assert set(m["runtime_ms"]) == {"median", "p95"}
         # The query drive's frames within 20 m of the map drive's path: all but a few on this short drive.
         assert 0.5 * res["frames"] <= m["on_map"]["frames"] <= res["frames_on_map"] <= res["frames"]

@@ -20,12 +20,11 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
-import os
 import sys
 from pathlib import Path
 
+from radar_lidar_loc.atomic_files import write_json
 from radar_lidar_loc.errors import BadInputError
 
 
@@ -116,10 +115,7 @@ def run(args: argparse.Namespace) -> int:
               "median_rotation_error_deg": round(float(np.median([p["error_rotation_deg"] for p in scored])), 4),
               "method": args.method, "motion_compensation": not args.no_motion_compensation,
               "matcher": dataclasses.asdict(cfg.matcher), "radar_odometry": dataclasses.asdict(odo.cfg)}
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.json.with_name(args.json.name + ".tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, args.json)
+    write_json(args.json, result)
     print(f"{'from':>17} {'to':>17} {'gt dx':>7} {'est dx':>7} {'gt dyaw':>8} {'est dyaw':>8} {'err m':>6} {'err deg':>7}",
           file=sys.stderr)
     for p in pairs:

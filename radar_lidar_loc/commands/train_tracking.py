@@ -7,11 +7,11 @@ them (command, config, seeds, git commit, validation RMSE per epoch, time) and a
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
 
+from radar_lidar_loc.atomic_files import save_figure, write_text
 from radar_lidar_loc.errors import BadInputError, BadWeightsError
 from radar_lidar_loc.provenance import git_commit
 
@@ -62,10 +62,7 @@ def _plot_losses(history: dict, path: Path) -> None:
     b.set_title("validation")
     b.legend()
     fig.tight_layout()
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path, dpi=90)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -140,9 +137,7 @@ def run(args: argparse.Namespace) -> int:
     }
     save_tracking_net(net, out, {"record": yaml.safe_dump(record, sort_keys=False)})
     yml = out.with_suffix(".yaml")
-    tmp = yml.with_name(yml.name + ".tmp")
-    tmp.write_text(yaml.safe_dump(record, sort_keys=False))
-    os.replace(tmp, yml)
+    write_text(yml, yaml.safe_dump(record, sort_keys=False))
     _plot_losses(history, out.with_name(out.stem + "_loss.png"))
     print(f"wrote {out}, {yml} and {out.with_name(out.stem + '_loss.png')}; validation {history['val'][-1]}")
     return 0

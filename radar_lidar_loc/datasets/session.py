@@ -24,7 +24,6 @@ pose/odometry arrays and, once `session[i]` is used, the list of radar message t
 from __future__ import annotations
 
 import math
-import os
 import shutil
 import tempfile
 from collections.abc import Iterable, Iterator, Sequence
@@ -35,6 +34,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from radar_lidar_loc.atomic_files import replace_directory
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import (
     Pose2,
@@ -331,12 +331,7 @@ class SessionWriter:
             bag_dir = self._tmp / self.path.name
             text = yaml.safe_dump(self.info.to_dict(), sort_keys=False)
             (bag_dir / SESSION_YAML).write_text(text)
-            old: Path | None = None
-            if self.path.exists():
-                # Keep the old session until the new one is complete, then swap.
-                old = self._tmp / "previous"
-                os.replace(self.path, old)
-            os.replace(bag_dir, self.path)
+            replace_directory(bag_dir, self.path)
         except BaseException:
             self.abort()
             raise

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from radar_lidar_loc.atomic_files import write_json
 from radar_lidar_loc.errors import RllError
 from radar_lidar_loc.geometry import wrap_angle
 
@@ -139,7 +140,7 @@ def run_live(session: Path, map_dir: Path, out_dir: Path, cfg: LiveRunConfig) ->
     figures = score_live(recording, cfg)
     figures.update({"alive_at_end": alive, "rss_mb": rss, "rss_growth": rss_growth(rss), "events": events,
                     "wall_s": round(time.monotonic() - t0, 1)})
-    (out_dir / "live.json").write_text(json.dumps(figures, indent=2))
+    write_json(out_dir / "live.json", figures)
     return figures
 
 

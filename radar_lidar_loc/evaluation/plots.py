@@ -2,19 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
-
-def _save(fig, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    os.replace(tmp, path)
+from radar_lidar_loc.atomic_files import save_figure
 
 
 def plot_errors_over_time(path: str | Path, series: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
@@ -37,7 +29,7 @@ def plot_errors_over_time(path: str | Path, series: dict[str, tuple[np.ndarray, 
     a.legend()
     a.set_title(title)
     fig.tight_layout()
-    _save(fig, Path(path))
+    save_figure(fig, Path(path), dpi=90)
 
 
 def plot_trajectories(path: str | Path, truth: np.ndarray, estimates: dict[str, np.ndarray], title: str = "") -> None:
@@ -65,4 +57,4 @@ def plot_trajectories(path: str | Path, truth: np.ndarray, estimates: dict[str, 
     ax.legend(loc="best", framealpha=0.8)
     ax.set_title(title)
     fig.tight_layout()
-    _save(fig, Path(path))
+    save_figure(fig, Path(path), dpi=90)

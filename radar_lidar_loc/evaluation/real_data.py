@@ -2,9 +2,10 @@
 
 What a user runs, end to end, with no hand-written configuration: `rll convert oxford` (three
 times: without odometry, with wheel-like odometry simulated from the ground truth, and with
-perfect odometry), `rll build-map` from the lidar of the first, and `rll eval tracking` on each,
-from the global localizer's pose and from the first ground-truth pose (a user's /initialpose),
-the shared embedding, the handcrafted matcher and odometry alone in the same run.
+perfect odometry), `rll build-map` from the lidar of the first, and `rll eval tracking`'s pipeline
+(`evaluation.tracking.TrackingPipeline`) on each, from the global localizer's pose and from the
+first ground-truth pose (a user's /initialpose), the shared embedding, the handcrafted matcher and
+odometry alone in the same run.
 
 Used by `make bench` (group "real_oxford"), its test, and by hand:
 
@@ -18,11 +19,11 @@ from __future__ import annotations
 
 import argparse
 import io
-import json
 import sys
 from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
+from radar_lidar_loc.atomic_files import write_json
 from radar_lidar_loc.errors import RllError
 
 SAMPLE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "oxford-radar-sample"
@@ -50,7 +51,13 @@ def _rll(*argv: str) -> str:
 def run_real_oxford(src: Path = SAMPLE, work: Path = Path("runs/real_oxford"), initial: tuple[str, ...] = INITIAL,
                     methods: tuple[str, ...] = METHODS) -> dict:
     """Convert, map and evaluate (module docstring) in `work` -> the figures per odometry setting,
-    initial pose and method (`rll eval tracking`'s JSON fields), with what the converter printed."""
+    initial pose and method (`rll eval tracking`'s JSON fields, from its pipeline
+    `evaluation.tracking.TrackingPipeline`; its outputs `work/eval-<odometry>-<initial>.*`), with
+    what the converter printed."""
+    from radar_lidar_loc.datasets.session import Session
+    from radar_lidar_loc.evaluation.tracking import TrackingEvalConfig, TrackingPipeline
+    from radar_lidar_loc.mapping.store import MapStore
+
     if not (src / "radar").is_dir():
         raise RllError(f"{src} has no radar/ folder: pass the Oxford sample folder (--src)")
     work.mkdir(parents=True, exist_ok=True)
@@ -68,13 +75,13 @@ def run_real_oxford(src: Path = SAMPLE, work: Path = Path("runs/real_oxford"), i
     for name in ODOMETRY:
         for init in initial:
             out = work / f"eval-{name}-{init}.json"
-            _rll("eval", "tracking", "--map", str(map_dir), "--query", str(sessions[name]), "--json", str(out),
-                 "--tum", str(out.with_suffix(".tum")), "--initial", init, "--methods", *methods, "--force")
-            ev = json.loads(out.read_text())
+            cfg = TrackingEvalConfig(methods=tuple(methods), initial=init)
+            ev = TrackingPipeline(MapStore(map_dir), Session(sessions[name]), cfg).run(progress=False).write(
+                out, out.with_suffix(".tum"))
             result["frames"] = ev["frames"]
             result["runs"][f"{name}/{init}"] = {
                 m: {**{k: r[k] for k in FIELDS}, "runtime_ms_median": r["runtime_ms"]["median"],
-                    "motion_priors": r.get("motion_priors", {})} for m, r in ev["methods"].items()}
+                    "motion_priors": r["motion_priors"]} for m, r in ev["methods"].items()}
     return result
 
 
@@ -106,8 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     print(result["build_map"])
     print(format_table(result))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2))
+        write_json(args.json, result)
     return 0
 
 

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
+from radar_lidar_loc.atomic_files import write_text
 from radar_lidar_loc.geometry import yaw_to_quaternion
 
 
@@ -21,11 +21,8 @@ def format_tum(stamps_ns: np.ndarray, poses: np.ndarray) -> str:
 
 
 def write_tum(path: str | Path, stamps_ns: np.ndarray, poses: np.ndarray) -> None:
-    """Write atomically (temporary name, then rename)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(format_tum(stamps_ns, poses))
-    os.replace(tmp, path)
+    """Write `format_tum`'s text to `path` atomically."""
+    write_text(path, format_tum(stamps_ns, poses))
 
 
 def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:

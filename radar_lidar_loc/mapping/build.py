@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from radar_lidar_loc.atomic_files import replace_directory
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.lidar import HeightBand
@@ -322,13 +323,7 @@ def build_map_from_frames(frames: Iterable[LidarSweep | RadarImage], out_dir: st
         rep["scans_per_s"] = report.scans_per_s
         rep["config"] = _plain(asdict(config))
         (tmp / "build_report.yaml").write_text(yaml.safe_dump(rep, sort_keys=False))
-        if out_dir.exists():
-            old = out_dir.parent / f".{out_dir.name}.old-{os.getpid()}"
-            out_dir.rename(old)
-            tmp.rename(out_dir)
-            shutil.rmtree(old)
-        else:
-            tmp.rename(out_dir)
+        replace_directory(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

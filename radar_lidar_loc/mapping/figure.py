@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from radar_lidar_loc.atomic_files import save_figure
 from radar_lidar_loc.mapping.store import MapStore
 
 
@@ -65,6 +66,5 @@ def write_map_png(store: MapStore, out_png: str | Path, resolution_m: float = 0.
         ax2.set_xlabel("x (m, map)")
     fig.tight_layout()
     out_png = Path(out_png)
-    fig.savefig(out_png, dpi=110)
-    plt.close(fig)
+    save_figure(fig, out_png, dpi=110)
     return out_png

@@ -13,6 +13,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+from radar_lidar_loc.atomic_files import atomic_path
 from radar_lidar_loc.errors import BadWeightsError
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -34,11 +35,8 @@ def save_weights(state_dict: dict, path: str | Path, meta: dict[str, Any]) -> No
     """Write weights atomically (temporary name, then rename)."""
     import torch
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"state_dict": {k: v.detach().cpu() for k, v in state_dict.items()}, "meta": meta}, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save({"state_dict": {k: v.detach().cpu() for k, v in state_dict.items()}, "meta": meta}, tmp)
 
 
 _NOT_WEIGHTS = "retrain with `rll train ...` or reinstall the package"

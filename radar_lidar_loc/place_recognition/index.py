@@ -15,13 +15,13 @@ so a rebuilt map invalidates the cache).
 from __future__ import annotations
 
 import hashlib
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from radar_lidar_loc.atomic_files import atomic_path
 from radar_lidar_loc.errors import BadInputError
 
 
@@ -110,13 +110,11 @@ def load_cache(keyframes_dir: str | Path, weights_hash: str, source_sha: str) ->
 def save_cache(keyframes_dir: str | Path, weights_hash: str, cache: DescriptorCache) -> Path | None:
     """Write the cache atomically; returns the path, or None when the map directory is read-only."""
     path = cache_path(keyframes_dir, weights_hash)
-    tmp = path.with_name(path.stem + ".tmp.npz")
     try:
-        np.savez(tmp, ids=cache.ids.astype(np.int64), descriptors=cache.descriptors.astype(np.float32),
-                 embeddings=cache.embeddings.astype(np.float16), source_sha=np.array(cache.source_sha))
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            np.savez(tmp, ids=cache.ids.astype(np.int64), descriptors=cache.descriptors.astype(np.float32),
+                     embeddings=cache.embeddings.astype(np.float16), source_sha=np.array(cache.source_sha))
     except OSError:
-        tmp.unlink(missing_ok=True)
         return None
     return path
 

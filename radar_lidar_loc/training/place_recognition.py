@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from radar_lidar_loc.atomic_files import atomic_path, save_figure
 from radar_lidar_loc.errors import BadInputError
 
 RADAR, LIDAR = 0, 1
@@ -151,9 +152,8 @@ class PlaceSamples:
         return PlaceSamples(*(np.concatenate([getattr(p, f) for p in parts]) for f in PlaceSamples.FIELDS))
 
     def save(self, path: Path) -> None:
-        tmp = path.with_name(path.stem + ".tmp.npz")
-        np.savez(tmp, **{f: getattr(self, f) for f in self.FIELDS})
-        tmp.replace(path)
+        with atomic_path(path) as tmp:
+            np.savez(tmp, **{f: getattr(self, f) for f in self.FIELDS})
 
     @staticmethod
     def load(path: Path) -> PlaceSamples:
@@ -456,10 +456,7 @@ def plot_history(history: dict, path: Path) -> None:
     ax2.legend()
     ax2.grid(alpha=0.3)
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure(fig, path, dpi=100)
 
 
 def config_record(cfg: TrainConfig) -> dict:
