@@ -6,8 +6,9 @@
    `use_sim_time` (the tracker gets its map from map_server, as by default), and a recorder of
    `/radar_pose` as a fourth,
 4. replay the query drive's radar and odometry with `/clock`,
-5. score the recorded `/radar_pose` against ground truth beside the odometry-only baseline, and
-   the same data offline through `rll eval tracking` (the same `Localizer`),
+5. score the recorded `/radar_pose` against ground truth beside the odometry-only baseline
+   (`evaluation.tracking.score_recorded`), and the same data offline through the pipeline of
+   `rll eval tracking` (`evaluation.tracking.TrackingPipeline`, the same `Localizer`),
 6. write TUM files, a trajectory + error plot and `summary.json` into a timestamped run folder
    (`DIR/latest` points at it), and stop every process it started (also on Ctrl-C or failure).
 """
@@ -16,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import signal
 import time
@@ -128,38 +128,47 @@ def info_duration_s(session_dir: Path) -> float:
 
 
 def _score_live(csv_path: Path, query: Path, run_dir: Path, title: str) -> dict:
+    """Score the recorded /radar_pose (`evaluation.tracking.score_recorded`); write its TUM files
+    (estimate, ground truth and odometry only at the recorded stamps) and plots into `run_dir`."""
     import numpy as np
 
     from radar_lidar_loc.datasets.session import Session
     from radar_lidar_loc.evaluation.plots import plot_errors_over_time, plot_trajectories
-    from radar_lidar_loc.evaluation.scoring import dead_reckoning, errors_over_time, score
+    from radar_lidar_loc.evaluation.tracking import score_recorded
     from radar_lidar_loc.evaluation.tum import write_tum
-    from radar_lidar_loc.geometry import Pose2, interpolate_poses
 
     rows = np.loadtxt(csv_path, delimiter=",", skiprows=1, ndmin=2)
     if len(rows) == 0:
         raise RllError(f"the tracker published no /radar_pose; see {run_dir / 'logs' / 'tracker.log'}")
-    stamps = rows[:, 0].astype(np.int64)
-    est = rows[:, 1:4]
-    session = Session(query)
-    gt_t, gt_p = session.ground_truth()
-    od_t, od_p, _ = session.odometry()
-    n_frames = len(session.radar_stamps())
-    odo = dead_reckoning(od_t, od_p, Pose2.from_array(est[0]), int(stamps[0]), stamps)
-    live = score(stamps, est, gt_t, gt_p)
-    live["lost_frames"] = int(n_frames - len(stamps))
-    base = score(stamps, odo, gt_t, gt_p)
-    write_tum(run_dir / "estimate.tum", stamps, est)
-    write_tum(run_dir / "ground_truth.tum", stamps, interpolate_poses(gt_t, gt_p, stamps))
-    write_tum(run_dir / "odometry_only.tum", stamps, odo)
+    scored = score_recorded(rows[:, 0].astype(np.int64), rows[:, 1:4], Session(query))
+    stamps = scored.stamps_ns
+    write_tum(run_dir / "estimate.tum", stamps, scored.estimate)
+    write_tum(run_dir / "ground_truth.tum", stamps, scored.truth)
+    write_tum(run_dir / "odometry_only.tum", stamps, scored.odometry_only)
     t_s = (stamps - stamps[0]) * 1e-9
-    e_live = errors_over_time(stamps, est, gt_t, gt_p)
-    e_odo = errors_over_time(stamps, odo, gt_t, gt_p)
-    plot_errors_over_time(run_dir / "errors.png", {"shared_embedding (live nodes)": (t_s, *e_live),
-                                                    "odometry_only": (t_s, *e_odo)})
-    plot_trajectories(run_dir / "trajectory.png", interpolate_poses(gt_t, gt_p, stamps),
-                      {"shared_embedding (live nodes)": est, "odometry_only": odo}, title=title)
-    return {"frames_in_session": n_frames, "shared_embedding": live, "odometry_only": base}
+    errors = scored.errors()
+    plot_errors_over_time(run_dir / "errors.png", {"shared_embedding (live nodes)": (t_s, *errors["estimate"]),
+                                                    "odometry_only": (t_s, *errors["odometry_only"])})
+    plot_trajectories(run_dir / "trajectory.png", scored.truth,
+                      {"shared_embedding (live nodes)": scored.estimate, "odometry_only": scored.odometry_only},
+                      title=title)
+    return scored.to_json()
+
+
+def _offline_eval(query: Path, map_dir: Path, run_dir: Path) -> dict:
+    """The same data through the offline pipeline (`rll eval tracking`'s, shared embedding and
+    odometry only); its outputs go to `run_dir/eval_tracking*`. Returns its JSON."""
+    import sys
+
+    from radar_lidar_loc.datasets.session import Session
+    from radar_lidar_loc.evaluation.tracking import TrackingEvalConfig, TrackingPipeline
+    from radar_lidar_loc.mapping.store import MapStore
+
+    cfg = TrackingEvalConfig(methods=("shared_embedding", "odometry_only"))
+    result = TrackingPipeline(MapStore(map_dir), Session(query), cfg).run()
+    doc = result.write(run_dir / "eval_tracking.json", run_dir / "eval_tracking.tum")
+    print(result.table(), file=sys.stderr)
+    return doc
 
 
 def _print_table(summary: dict) -> None:
@@ -183,7 +192,7 @@ def _sigterm_as_interrupt(signum, frame) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from radar_lidar_loc.cli import main as rll
+    from radar_lidar_loc.atomic_files import write_json
 
     if args.rate <= 0:
         raise BadInputError(f"--rate must be positive, got {args.rate}")
@@ -198,14 +207,9 @@ def run(args: argparse.Namespace) -> int:
                      "live_run_s": round(live_s, 1)}
     if not args.no_offline_eval:
         print("[demo] the same data offline: rll eval tracking")
-        code = rll(["eval", "tracking", "--map", str(map_dir), "--query", str(query),
-                    "--json", str(run_dir / "eval_tracking.json"), "--tum", str(run_dir / "eval_tracking.tum"),
-                    "--methods", "shared_embedding", "odometry_only", "--force"])
-        if code:
-            raise RllError("rll eval tracking failed")
-        summary["offline_eval"] = json.loads((run_dir / "eval_tracking.json").read_text())
+        summary["offline_eval"] = _offline_eval(query, map_dir, run_dir)
     summary["total_s"] = round(time.monotonic() - t_start, 1)
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json(run_dir / "summary.json", summary)
     _print_table(summary)
     print(f"[demo] outputs in {run_dir} (summary.json, estimate.tum, ground_truth.tum, trajectory.png, errors.png)")
     print(f"[demo] done in {summary['total_s']:.0f} s")

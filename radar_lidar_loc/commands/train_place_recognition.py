@@ -21,6 +21,7 @@ from pathlib import Path
 
 import yaml
 
+from radar_lidar_loc.atomic_files import write_text
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.provenance import git_commit
 
@@ -243,9 +244,7 @@ def run(args: argparse.Namespace) -> int:
     weight_io.save_weights(model.state_dict(), out, meta)
     record["weights_sha256_16"] = weight_io.weights_hash(out)
     rec_path = out.with_suffix(".yaml")
-    tmp = rec_path.with_name(rec_path.name + ".tmp")
-    tmp.write_text(yaml.safe_dump(record, sort_keys=False))
-    os.replace(tmp, rec_path)
+    write_text(rec_path, yaml.safe_dump(record, sort_keys=False))
     plot = args.plot or out.with_name(out.stem + "_training.png")
     tp.plot_history(history, plot)
     last = history["val"][-1]

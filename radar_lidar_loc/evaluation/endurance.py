@@ -61,6 +61,7 @@ from pathlib import Path
 
 import numpy as np
 
+from radar_lidar_loc.atomic_files import json_safe, write_json
 from radar_lidar_loc.errors import BadInputError, RllError
 from radar_lidar_loc.evaluation.metrics import rmse
 from radar_lidar_loc.geometry import Pose2, wrap_angle
@@ -312,7 +313,7 @@ def build_town_map(gen, tour: list[int], cfg: EnduranceConfig) -> tuple[Path, di
                "town_streets_km": round(roads_m / 1e3, 3), "lidar_sweeps": int(len(t_lidar)),
                "keyframes": report.keyframes, "tiles": report.tiles, "map_mb": round(report.bytes_on_disk / 1e6, 2),
                "simulation_s": round(sim_s, 1), "wall_s": round(time.perf_counter() - t0, 1)}
-    account_file.write_text(json.dumps(account, indent=2))
+    write_json(account_file, account)
     return map_dir, {**account, "cached": False}
 
 
@@ -431,7 +432,7 @@ FRAME_ARRAYS = ("t_s", "distance_m", "error_m", "error_deg", "std_m", "relocaliz
 
 def frames_to_json(frames: DriveFrames) -> dict:
     """`frames` as plain JSON values (NaN becomes null)."""
-    out = {name: _json_safe(np.asarray(getattr(frames, name)).tolist()) for name in FRAME_ARRAYS}
+    out = {name: json_safe(np.asarray(getattr(frames, name)).tolist()) for name in FRAME_ARRAYS}
     out["status"] = list(frames.status)
     out["loss_reasons"] = {str(k): v for k, v in frames.loss_reasons.items()}
     return out
@@ -446,12 +447,9 @@ def frames_from_json(d: dict) -> DriveFrames:
                        **arrays)
 
 
-def _write_json(path: Path, data: dict) -> None:
-    """Atomically (temporary name, then rename): a reader never sees half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_json_safe(data), indent=1, allow_nan=False))
-    os.replace(tmp, path)
+def _write_record(path: Path, data: dict) -> None:
+    """Strict JSON (NaN as null), one space per level: records are large and read by machines."""
+    write_json(path, data, indent=1, nan_as_null=True)
 
 
 def _read_json(path: Path) -> dict | None:
@@ -474,7 +472,7 @@ def prepare_map(world_name: str, cfg: EnduranceConfig, directory: Path) -> dict:
     map_dir, account = build_town_map(gen, map_tour(world, cfg), cfg)
     path = directory / f"map-{world_name}.json"
     if not path.is_file():
-        _write_json(path, {**account, "map_dir": str(map_dir)})
+        _write_record(path, {**account, "map_dir": str(map_dir)})
     return account
 
 
@@ -536,7 +534,7 @@ def work_on_drives(cfg: EnduranceConfig, directory: Path, start: int = 0, bar=No
             wr = None  # one world in memory at a time
             wr = _WorldRun(task.world, cfg)
         record = run_drive(wr, task, cfg, commit, bar)
-        _write_json(record_file, record)
+        _write_record(record_file, record)
         claim.unlink(missing_ok=True)
         if on_record is not None:
             on_record(record)
@@ -593,7 +591,7 @@ def _open_records(directory: Path, cfg: EnduranceConfig) -> None:
     if meta is not None and meta.get("config_key") != key:
         raise BadInputError(f"{directory} holds the drives of a run with another configuration: delete it, or "
                             f"pass another --out to keep both")
-    _write_json(meta_file, {"config_key": key, "config": _plain(asdict(cfg))})
+    _write_record(meta_file, {"config_key": key, "config": _plain(asdict(cfg))})
     for claim in directory.glob("*.claim"):
         claim.unlink()
 
@@ -685,21 +683,8 @@ def _aggregate(cfg: EnduranceConfig, directory: Path, tasks: list[DriveTask], ru
     result["per_world"] = {w: _totals_all([r["account"] for r in records if r["world"] == w],
                                           [m for m in maps if m["world"] == w], fs)
                            for w, fs in frames_by_world.items()}
-    _write_json(Path(out_json), result)
+    _write_record(Path(out_json), result)
     return result
-
-
-def _json_safe(v):
-    """`v` with every non-finite float replaced by None (strict JSON has no NaN or Infinity)."""
-    if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
-    if isinstance(v, (float, np.floating)):
-        return float(v) if math.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    return v
 
 
 def _totals(frames: DriveFrames, cfg: EnduranceConfig, segments: list[dict], losses: list[dict]) -> dict:
