@@ -41,7 +41,7 @@ def test_eval_place_recognition_on_short_simulated_drive(tmp_path):
     assert sv["every"] == 6 and sv["queries"] == (seq["queries"] + 5) // 6
     assert sv["precision_pct"] >= 90.0 and sv["R2L"] <= sv["answered_pct"] and sv["query_ms"] > 0
     v = res["verification"]
-    assert v["every"] == 6 and v["candidates"] == LocalizerConfig().verify_candidates and v["precision_pct"] >= 90.0
+    assert v["every"] == 6 and v["candidates"] == LocalizerConfig().verification.candidates and v["precision_pct"] >= 90.0
     table = p.stdout
     for row in ("L2L", "R2R", "R2L", "R2L*", "R2L+s", "R2L+sv", "R2L+v"):
         assert any(line.startswith(row + " ") for line in table.splitlines()), (row, table)

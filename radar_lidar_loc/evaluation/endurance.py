@@ -71,7 +71,8 @@ from radar_lidar_loc.tracking.localizer import STATUS_LOST, STATUS_TRACKING, Loc
 
 MIN_EVAL_SEED = 1000  # world seeds below are training / validation seeds (the trainers refuse these)
 DEFAULT_CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "radar_lidar_loc" / "endurance"
-MAP_RECIPE = "endurance-map-v1"  # bump when the map drive or the build changes: old cached maps are not reused
+# Bump when the map drive or the build changes: old cached maps are not reused (v2: bicycle-model drives).
+MAP_RECIPE = "endurance-map-v2"
 NO_POSE = "no_pose"
 
 
@@ -483,7 +484,8 @@ class _WorldRun:
         from radar_lidar_loc.mapping.store import MapStore
         from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer
         from radar_lidar_loc.sim.samples import SampleGenerator
-        from radar_lidar_loc.tracking.localizer import Localizer, make_embedder
+        from radar_lidar_loc.tracking.localizer import Localizer
+        from radar_lidar_loc.tracking.scan_matching import make_embedder
 
         tw = time.perf_counter()
         self.name = world_name

@@ -22,8 +22,9 @@ def register(bench, timeit) -> None:
         from radar_lidar_loc.radar import PolarScan
         from radar_lidar_loc.tracking.bev import radar_bev
         from radar_lidar_loc.tracking.filter import PoseEKF
-        from radar_lidar_loc.tracking.localizer import LocalizerConfig, make_embedder
+        from radar_lidar_loc.tracking.localizer import LocalizerConfig
         from radar_lidar_loc.tracking.matcher import Matcher, RawEmbedder
+        from radar_lidar_loc.tracking.scan_matching import make_embedder
 
         set_threads()
         oxford = Path(__file__).resolve().parents[3] / "shared" / "data" / "oxford-radar-sample" / "radar"
