@@ -6,7 +6,7 @@ match that disc equally peaked; what tells them apart lies further out (the next
 gap between blocks). `map_agreement` is that second opinion: the share of the scan's strongest
 BEV pixels within a pixel or so of an occupied map cell, over a window reaching
 `LocalizerConfig.agreement_radius_m` (100 m) around the matched radar pose.
-`Localizer.verify_hypotheses` tells equally confident places apart by it (docs/tracking.md,
+`tracking.verification.HypothesisVerifier` tells equally confident places apart by it (docs/tracking.md,
 section "Localizer").
 
 Frames: the BEV is in the radar frame (`tracking.bev.radar_bev`, docs/internal-api.md's image
