@@ -24,7 +24,8 @@ def test_eval_place_recognition_on_short_simulated_drive(tmp_path):
     assert p.returncode == 0, p.stderr[-2000:]
     res = json.loads(out.read_text())
     assert set(res) == {"threshold_m", "n_database", "n_queries", "methods", "query_ms", "sequence", "verification"}
-    assert res["threshold_m"] == 3.0 and res["n_database"] > 40 and res["n_queries"] > 60
+    # Radar queries 2 m apart along the ~120 m drive: about 60.
+    assert res["threshold_m"] == 3.0 and res["n_database"] > 40 and res["n_queries"] >= 55
     for method in ("scan_context", "shared_embedding"):
         assert set(res["methods"][method]) == {"L2L", "R2R", "R2L"}
         assert all(0.0 <= v <= 100.0 for v in res["methods"][method].values())
