@@ -120,7 +120,10 @@ def _config(args):
 def _cache_file(cache_dir: Path, preset: str, seed: int, routes: int, cfg) -> Path:
     from dataclasses import asdict
 
-    blob = json.dumps([preset, seed, routes, asdict(cfg.samples), 2], sort_keys=True).encode()
+    from radar_lidar_loc.sim.radar_model import radar_model_fingerprint
+
+    # The radar model's fingerprint: samples rendered before a recalibration are not reused.
+    blob = json.dumps([preset, seed, routes, asdict(cfg.samples), 2, radar_model_fingerprint()], sort_keys=True).encode()
     return cache_dir / f"places_{preset}_{seed}_{routes}_{hashlib.sha256(blob).hexdigest()[:12]}.npz"
 
 

@@ -23,8 +23,9 @@ Physically motivated, stage by stage (all in the `radar` frame's own azimuth/ran
    remap to the 3768 fine bins that also applies the Doppler range shift, and 8-bit quantisation
    onto the real detector's sparse low output levels.
 
-Parameters marked "calibrated" are fitted by `scripts/calibrate_radar.py` against the real
-Oxford sample and stored in `sim/presets/radar_model.yaml`.
+Parameters marked "calibrated" are fitted by `scripts/calibrate_radar.py`: this model rendered on
+the real Oxford sample's lidar at its real radar poses, against its real radar scans
+(`sim.realism`, docs/sim-vs-real.md); they are stored in `sim/presets/radar_model.yaml`.
 """
 
 from __future__ import annotations
@@ -53,36 +54,36 @@ class RadarModelParams:
     """Radar model parameters (dB are power dB; output is the 0..1 detector value)."""
 
     mount_height_m: float = 1.9
-    beam_azimuth_fwhm_deg: float = 1.8
+    beam_azimuth_fwhm_deg: float = 1.8  # calibrated: antenna beam widened by the rotation per azimuth
     elevation_fwhm_deg: float = 1.8
     fill_in_min_deg: float = -25.0  # cosec^2 fill-in down to this elevation
-    fill_in_level: float = 1.0  # gain of the fill-in relative to cosec^2 continuity
+    fill_in_level: float = 1.0  # calibrated: gain of the fill-in relative to cosec^2 continuity
     sample_step_bins: int = 6  # ray-march and rendering step in range bins
-    range_exponent: float = 2.0  # received power ~ d^-alpha
+    range_exponent: float = 2.0  # calibrated: received power ~ d^-alpha (net of the IF high-pass filter)
     gain_db: float = 60.0  # calibrated: overall gain before the detector
     noise_db: float = 0.0  # calibrated: mean receiver noise at far range above the detector floor
     noise_near_db: float = 6.0  # calibrated: extra noise at zero range (decays with noise_decay_m)
-    noise_decay_m: float = 40.0
+    noise_decay_m: float = 40.0  # calibrated
     span_db: float = 80.0  # calibrated: dB from output 0 to output 1 (before saturation)
     looks: int = 2  # incoherent looks averaged per sample (narrows the speckle spread)
     saturation: float = 0.42  # output level where compression starts
     max_output: float = 0.5333  # the real sensor's output never exceeds 136/255
     range_smooth_samples: float = 0.7  # range point-spread (Gaussian sigma, coarse samples)
-    skirt_db: float = -30.0  # phase-noise skirt: strong returns raise their whole azimuth row
-    skirt_length_m: float = 8.0  # half-length of the (triangular) skirt along range
+    skirt_db: float = -30.0  # calibrated: phase-noise skirt: strong returns raise their whole azimuth row
+    skirt_length_m: float = 8.0  # calibrated: half-length of the (triangular) skirt along range
     azimuth_sidelobe_db: float = -25.0
     azimuth_sidelobe_offset: int = 4  # azimuth rows between main lobe and first sidelobe
     ring_db: float = 14.0  # near-range ring (antenna leakage) peak above the far noise
     ring_range_m: float = 0.9
     ring_width_m: float = 0.5
     ghost_double_bounce_db: float = -22.0
-    ghost_mirror_db: float = -12.0
+    ghost_mirror_db: float = -12.0  # calibrated
     ground_grazing_exp: float = 1.5  # ground clutter ~ sin(grazing)^n
     ground_db: float = 0.0  # scale of all ground clutter relative to the material table
     texture_db: float = 6.0  # static per-cell roughness of backscatter (std, dB)
     diffuse_floor: float = 0.15  # backscatter at grazing incidence (window frames, ledges, pipes)
-    near_fade_m: float = 3.0  # near-range sensitivity control: power * (r^2 / (r^2 + r0^2))^2
-    penetration_m: float = 0.4  # rough facades: returns decaying over this depth behind the face
+    near_fade_m: float = 3.0  # calibrated: near-range sensitivity control: power * (r^2 / (r^2 + r0^2))^2
+    penetration_m: float = 0.4  # calibrated: rough facades: returns decaying over this depth behind the face
     doppler_beta: float = 0.049  # Doppler range shift (m per m/s of radial speed)
 
 
@@ -92,6 +93,18 @@ def load_radar_model(path: str | Path | None = None) -> RadarModelParams:
     if path is None and not p.is_file():
         return RadarModelParams()
     return load_config(RadarModelParams, p)
+
+
+def radar_model_fingerprint(model: RadarModelParams | None = None) -> str:
+    """12 hex digits identifying the radar model's parameters (default: the calibrated model):
+    caches of simulated radar (the demo's drives, the place-recognition samples) key on it, so a
+    recalibration never reuses scans rendered with the old parameters."""
+    import hashlib
+    import json
+    from dataclasses import asdict
+
+    m = model if model is not None else load_radar_model()
+    return hashlib.sha256(json.dumps(asdict(m), sort_keys=True).encode()).hexdigest()[:12]
 
 
 @dataclass

@@ -26,7 +26,7 @@ from radar_lidar_loc.sim import materials as M
 from radar_lidar_loc.sim.cars import Boxes, Traffic, parked_cars
 from radar_lidar_loc.sim.lidar_model import LidarParams, simulate_lidar
 from radar_lidar_loc.sim.presets import WorldPreset
-from radar_lidar_loc.sim.radar_model import RadarModelParams, RadarRenderer, load_radar_model, radar_geometry
+from radar_lidar_loc.sim.radar_model import RadarGeometry, RadarModelParams, RadarRenderer, load_radar_model, radar_geometry
 from radar_lidar_loc.sim.world import World
 
 DEFAULT_BASE_TO_RADAR = Pose2(0.0, 0.0, 0.0)
@@ -83,15 +83,21 @@ class SampleGenerator:
         during the sweep. Returns a 400 x 3768 `PolarScan` (Oxford layout, stamps from `stamp_us`).
         """
         rng = rng or self.rng
+        geom, radial = self.radar_scene(pose, velocity, day, cars)
+        return self.renderer.render(geom, rng, stamp_us, radial)
+
+    def radar_scene(self, pose: Pose2, velocity: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                    day: int | None = None, cars: Boxes | None = None) -> tuple[RadarGeometry, np.ndarray]:
+        """Stages 1-3 of `radar_scan` (its arguments; before rendering): the sweep's
+        `RadarGeometry` and the radial speed (m/s, per azimuth row) of static scene points seen
+        from the moving radar, which the renderer turns into the Doppler range shift."""
         boxes = cars if cars is not None else self.cars(day, near=pose)
         radar_pose = pose @ self.base_to_radar
         vr = _velocity_in_child(velocity, self.base_to_radar)
         geom = radar_geometry(self.world, radar_pose, vr, boxes, self.radar_params, self.radar_model)
-        # Radial speed of static scene points seen from the moving sensor, per azimuth.
         enc = np.arange(self.radar_params.azimuths) * self.radar_params.encoder_size // self.radar_params.azimuths
         az = -enc * 2 * np.pi / self.radar_params.encoder_size
-        radial = -(vr[0] * np.cos(az) + vr[1] * np.sin(az))
-        return self.renderer.render(geom, rng, stamp_us, radial)
+        return geom, -(vr[0] * np.cos(az) + vr[1] * np.sin(az))
 
     def lidar_scan(self, pose: Pose2, day: int | None = None, cars: Boxes | None = None,
                    rng: np.random.Generator | None = None) -> np.ndarray:
@@ -194,28 +200,7 @@ class SampleGenerator:
         (row 0 = forward, column 0 = left; pixel (r, c) is x = (c0 - r) * res, y = (c0 - c) * res
         with c0 = (W - 1) / 2). A pixel is 1 when any world cell under it is in the map.
         """
-        if size_px <= 0 or resolution_m <= 0:
-            raise BadInputError(f"map_window needs size_px > 0 and resolution_m > 0, got {size_px}, {resolution_m}")
-        wres = self.world.resolution_m
-        sub = max(1, int(math.ceil(resolution_m / wres - 1e-6)))
-        n = size_px * sub
-        fine_res = resolution_m / sub
-        c0 = (n - 1) / 2.0
-        rr, cc = np.meshgrid(np.arange(n, dtype=np.float64), np.arange(n, dtype=np.float64), indexing="ij")
-        bx, by = (c0 - rr) * fine_res, (c0 - cc) * fine_res
-        cy, sy = math.cos(pose.yaw), math.sin(pose.yaw)
-        mx = pose.x + cy * bx - sy * by
-        my = pose.y + sy * bx + cy * by
-        occ = self._map_lookup(mx, my).astype(np.float32)
-        if sub > 1:
-            occ = occ.reshape(size_px, sub, size_px, sub).max(axis=(1, 3))
-        return occ
-
-    def _map_lookup(self, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
-        res = self.world.resolution_m
-        m = self.map_raster()
-        return cv2.remap(m, (mx / res - 0.5).astype(np.float32), (my / res - 0.5).astype(np.float32),
-                         cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+        return raster_window(self.map_raster(), self.world.resolution_m, pose, size_px, resolution_m)
 
     def map_raster(self) -> np.ndarray:
         """(H, W) uint8 in {0, 1} on the world grid: the cells a lidar mapping drive puts in the map.
@@ -282,6 +267,32 @@ class SampleGenerator:
         i = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(poly) - 2))
         d = poly[i + 1] - poly[i]
         return math.atan2(d[1], d[0])
+
+
+def raster_window(raster: np.ndarray, raster_res_m: float, pose: Pose2, size_px: int, resolution_m: float
+                  ) -> np.ndarray:
+    """(W, W) float32 in {0, 1}: a world-grid raster (cell (i, j) covers x in [j, j+1) * res,
+    y in [i, i+1) * res of the world frame; non-zero = occupied) around the world-frame `pose`,
+    in the BEV convention (row 0 = forward, column 0 = left; pixel (r, c) is x = (c0 - r) * res,
+    y = (c0 - c) * res with c0 = (W - 1) / 2). A pixel is 1 when any raster cell under it is set.
+    """
+    if size_px <= 0 or resolution_m <= 0:
+        raise BadInputError(f"map_window needs size_px > 0 and resolution_m > 0, got {size_px}, {resolution_m}")
+    sub = max(1, int(math.ceil(resolution_m / raster_res_m - 1e-6)))
+    n = size_px * sub
+    fine_res = resolution_m / sub
+    c0 = (n - 1) / 2.0
+    rr, cc = np.meshgrid(np.arange(n, dtype=np.float64), np.arange(n, dtype=np.float64), indexing="ij")
+    bx, by = (c0 - rr) * fine_res, (c0 - cc) * fine_res
+    cy, sy = math.cos(pose.yaw), math.sin(pose.yaw)
+    mx = pose.x + cy * bx - sy * by
+    my = pose.y + sy * bx + cy * by
+    occ = (cv2.remap(np.ascontiguousarray(raster, dtype=np.uint8), (mx / raster_res_m - 0.5).astype(np.float32),
+                     (my / raster_res_m - 0.5).astype(np.float32), cv2.INTER_NEAREST,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0).astype(np.float32)
+    if sub > 1:
+        occ = occ.reshape(size_px, sub, size_px, sub).max(axis=(1, 3))
+    return occ
 
 
 def _velocity_in_child(velocity: tuple[float, float, float], extrinsic: Pose2) -> tuple[float, float, float]:
