@@ -38,12 +38,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _cached_data(args: argparse.Namespace) -> tuple[Path, Path, Path]:
-    """Simulated sessions and the map store, made once per (world, seed, length, radar model) and reused."""
+    """Simulated sessions and the map store, made once per (world, seed, length, drive and radar
+    models) and reused."""
     from radar_lidar_loc.cli import main as rll
+    from radar_lidar_loc.sim.drives import DRIVE_MODEL
     from radar_lidar_loc.sim.radar_model import radar_model_fingerprint
 
-    # Keyed by the radar model too: drives simulated before a recalibration are not reused.
-    key = f"{args.world}-seed{args.seed}-{int(args.length_m)}m-radar{radar_model_fingerprint()}"
+    # Keyed by the drive and radar models too: drives simulated before a change are not reused.
+    key = f"{args.world}-seed{args.seed}-{int(args.length_m)}m-{DRIVE_MODEL}-radar{radar_model_fingerprint()}"
     root = args.cache_dir / "demo" / key
     sim_dir, map_dir = root / "sim", root / "map"
     if not (sim_dir / "query_session" / "session.yaml").is_file():

@@ -20,6 +20,8 @@ LINE_SPACING_M = 0.5  # point spacing of driving lines
 CORNER_WINDOW_PTS = 41  # moving average over ~20 m of the street centre line rounds intersections
 # The car: a kinematic bicycle model about base_link (the rear axle).
 MIN_TURN_RADIUS_M = 5.5  # full lock; a mid-size car turns on a ~5-6 m radius
+# Names the drive model; caches of simulated drives key on it (bump when drives change).
+DRIVE_MODEL = "bicycle-v1"
 MAX_CURVATURE_RATE_PER_M = 0.05  # 1/m per m driven: straight to full lock in ~3.6 m (steering takes time)
 LOOKAHEAD_M = 6.0  # pure pursuit: the point of the lane line the car steers for
 PATH_STEP_M = 0.25  # integration step of the bicycle model along its path
