@@ -24,6 +24,7 @@ COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("convert",), "convert", "convert a real dataset sequence (oxford, mulran) into a session bag"),
     (("play",), "play", "replay a session bag into live ROS 2 topics"),
     (("demo",), "demo", "the main job end to end on the built-in simulated town"),
+    (("config",), "config_dump", "print every parameter of a node with its default and doc (config dump NODE)"),
 ]
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import typing
 from pathlib import Path
 from typing import Any, TypeVar
@@ -78,6 +79,52 @@ def load_config(cls: type[T], source: str | Path | dict | None = None, prefix: s
         if isinstance(exc, BadInputError):
             raise
         raise BadInputError(f"invalid {cls.__name__} configuration: {exc}") from exc
+
+
+def flatten_fields(cls: type, prefix: str = "") -> list[tuple[str, Any, Any]]:
+    """(dotted name, default, type) of every leaf field of a (nested) config dataclass: the names
+    the nodes declare as ROS parameters and `rll config dump` prints."""
+    out = []
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        t = hints[f.name]
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        if dataclasses.is_dataclass(t):
+            out.extend(flatten_fields(t, f"{prefix}{f.name}."))
+        else:
+            out.append((f"{prefix}{f.name}", default, t))
+    return out
+
+
+_DOC_ENTRY = re.compile(r"^(\s*)([a-z_][a-z0-9_]*(?:\s*,\s*[a-z_][a-z0-9_]*)*)\s*:\s+(\S.*)$")
+
+
+def field_docs(cls: type, prefix: str = "") -> dict[str, str]:
+    """Dotted field name -> its description from the docstrings of `cls` and its nested configs,
+    where a docstring describes fields as `name: text` or `name_a, name_b: text` entries (the
+    project's convention); fields it does not describe are left out."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    docs: dict[str, str] = {}
+    current: list[str] = []
+    indent = -1
+    for line in (cls.__doc__ or "").splitlines():
+        m = _DOC_ENTRY.match(line)
+        keys = [k.strip() for k in m.group(2).split(",")] if m else []
+        if m and keys and all(k in names for k in keys):
+            current, indent = keys, len(m.group(1))
+            for k in keys:
+                docs[k] = m.group(3).strip()
+        elif current and line.strip() and len(line) - len(line.lstrip()) > indent:
+            for k in current:
+                docs[k] += " " + line.strip()  # a continuation line of the entry
+        else:
+            current = []
+    out = {f"{prefix}{k}": v for k, v in docs.items()}
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if dataclasses.is_dataclass(hints[f.name]):
+            out.update(field_docs(hints[f.name], f"{prefix}{f.name}."))
+    return out
 
 
 def config_to_dict(cfg: Any) -> dict:

@@ -44,3 +44,27 @@ def test_shipped_yaml_states_the_defaults(node):
     assert not unknown, f"config/{node}.yaml names parameters the node does not have: {unknown}"
     differ = {k: (v, defaults[k]) for k, v in params.items() if v != pytest.approx(defaults[k]) and v != defaults[k]}
     assert not differ, f"config/{node}.yaml differs from the defaults (yaml, default): {differ}"
+
+
+@pytest.mark.parametrize("node", ["tracker", "global_localizer", "map_server"])
+def test_config_dump_prints_every_parameter_with_its_default(node, capsys):
+    """`rll config dump NODE`: a params file with every parameter the node declares, at its
+    default, with the description its config's docstring gives; the shipped YAML's names are among them."""
+    from radar_lidar_loc.cli import main
+    from radar_lidar_loc.config import flatten_fields
+
+    assert main(["config", "dump", node]) == 0
+    text = capsys.readouterr().out
+    dumped = yaml.safe_load(text)[node]["ros__parameters"]
+    cls = _node_classes()[node]
+    fields = {name: default for name, default, _t in flatten_fields(cls)}
+    assert set(dumped) == set(fields)
+    for name, default in fields.items():
+        want = list(default) if isinstance(default, tuple) else default
+        assert dumped[name] == want, name
+    # Descriptions come from the config dataclasses' docstrings (`name: text` entries).
+    if node == "tracker":
+        line = next(x for x in text.splitlines() if x.strip().startswith("localizer.min_confidence:"))
+        assert "normalised entropy" in line, line
+    shipped = yaml.safe_load((CONFIG / f"{node}.yaml").read_text())[node]["ros__parameters"]
+    assert set(shipped) <= set(dumped)
