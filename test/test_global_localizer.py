@@ -235,7 +235,8 @@ c = n.create_client(Trigger, "/global_localizer/relocalize")
 if not c.wait_for_service(timeout_sec=30):
     print("NO SERVICE"); sys.exit(3)
 f = c.call_async(Trigger.Request())
-rclpy.spin_until_future_complete(n, f, timeout_sec=60)
+# A relocalization verifies 15 places: seconds when quiet, a minute or more on a loaded 2-core machine.
+rclpy.spin_until_future_complete(n, f, timeout_sec=240)
 r = f.result()
 print("SUCCESS" if r.success else "FAILURE", r.message, flush=True)
 """
@@ -291,7 +292,7 @@ def test_node_publishes_pose_near_truth_rejects_bad_scans_and_relocalizes(small_
     assert diag_l.wait(timeout=120) == 0, "scans_rejected never reached 5"
     assert node.poll() is None
     client = subprocess.run([sys.executable, "-c", TRIGGER_CLIENT], env=env, capture_output=True, text=True,
-                            timeout=120)
+                            timeout=300)
     assert client.stdout.startswith("SUCCESS"), client.stdout + client.stderr
     assert "pose x=" in client.stdout
 
@@ -410,7 +411,7 @@ def test_node_lives_on_with_unreadable_map_tiles(small_map, tmp_path, ros_env, p
     # It still answers, twice (the second request localizes the same scan again: no new report).
     for _ in range(2):
         client = subprocess.run([sys.executable, "-c", TRIGGER_CLIENT], env=env, capture_output=True, text=True,
-                                timeout=120)
+                                timeout=300)
         assert client.stdout.startswith(("SUCCESS", "FAILURE")), client.stdout + client.stderr
         assert node.poll() is None
     processes.stop_all()
@@ -586,7 +587,7 @@ def test_node_answers_from_a_sequence_when_odometry_flows(small_map, tmp_path, r
     assert player.wait(timeout=180) == 0, player.stdout.read()
     assert node.poll() is None
     client = subprocess.run([sys.executable, "-c", TRIGGER_CLIENT], env=env, capture_output=True, text=True,
-                            timeout=120)
+                            timeout=300)
     assert client.stdout.startswith("SUCCESS"), client.stdout + client.stderr
     assert "from the sequence of 5 scans: verified" in client.stdout, client.stdout
     x = float(client.stdout.split("pose x=")[1].split()[0])
