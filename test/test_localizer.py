@@ -353,3 +353,37 @@ def test_a_map_source_that_does_not_cover_the_vehicle_is_not_matched_and_costs_n
     res = loc.process(12 * 250_000_000, radar_scan(world, truth[12] @ E, 12 * 250_000, rng), truth[12])
     assert not res.map_missing and res.update is not None and res.update.accepted
     assert res.pose.distance(truth[12]) < 0.4
+
+
+def test_a_match_flat_along_a_street_informs_only_across_it():
+    """A straight street with nothing along it (two walls 16 m apart): the match's posterior is flat
+    along the street and its mean there is only where the search sat. A car standing in it with an
+    honest 4 m along-street uncertainty keeps that uncertainty and its position (the widened
+    searches 9.6 m along the street, which match as well as the prediction's, pull nothing), while
+    the across-street uncertainty shrinks to what the walls tell."""
+    from radar_lidar_loc.tracking.localizer import UNINFORMATIVE_VAR_M2, informative_part
+
+    w = np.zeros((1200, 1200), np.float32)
+    w[:, 584] = w[:, 616] = 1.0  # walls along x at y = 292 and 308 m (columns are y / 0.5 m)
+    w[598:602, 585:588] = 1.0  # one post beside the car: the match peaks there, flat around it
+    truth = Pose2(300.0, 300.0, 0.0)
+    rng = np.random.default_rng(5)
+    for flat_std, steady in ((1.5, True), (0.0, False)):
+        loc = make_localizer(w, uninformative_std_m=flat_std)
+        loc.set_initial_pose(truth, np.diag([16.0, 1.0, math.radians(1.0) ** 2]))
+        moves = []
+        for i in range(8):
+            res = loc.process(i * 250_000_000, radar_scan(w, truth @ E, i * 250_000, rng), truth)
+            assert res.status == "tracking"
+            moves.append(abs(res.pose.x - truth.x))
+        std_along, std_across = math.sqrt(res.covariance[0, 0]), math.sqrt(res.covariance[1, 1])
+        if steady:
+            assert max(moves) < 0.5 and std_along > 3.9, (moves, std_along)
+            assert std_across < 0.5 and abs(res.pose.y - truth.y) < 0.3, (std_across, res.pose)
+        else:  # every match taken as it is: the flat direction is claimed as known within 8 scans
+            assert std_along < 1.5, std_along
+    r = np.array([[9.0, 0.0, 0.01], [0.0, 0.04, 0.0], [0.01, 0.0, 1e-4]])
+    flat = informative_part(r, 1.5)
+    assert flat[0, 0] == pytest.approx(UNINFORMATIVE_VAR_M2) and flat[0, 2] == pytest.approx(0.0)
+    assert flat[1, 1] == pytest.approx(0.04) and flat[2, 2] == pytest.approx(1e-4)
+    assert np.array_equal(informative_part(r, 0.0), r) and np.allclose(informative_part(r * 0.01, 1.5), r * 0.01)

@@ -55,6 +55,8 @@ STATUS_LOST = "lost"
 PRIOR_WHEEL = "wheel_odometry"
 PRIOR_RADAR = "radar_odometry"
 PRIOR_CONSTANT_VELOCITY = "constant_velocity"
+# Variance (m^2) given to a match's uninformative direction: (1 km)^2, i.e. no information there.
+UNINFORMATIVE_VAR_M2 = 1.0e6
 
 
 @dataclass
@@ -73,6 +75,11 @@ class LocalizerConfig:
     initial_std_m, initial_std_deg: covariance given to a pose from /initialpose without one.
     failure_doubt_m, failure_doubt_deg: per failed match in a row, the published covariance gets
       this standard deviation's square added on x, y (m) and yaw (deg) on top of the filter's.
+    uninformative_std_m: a match whose position standard deviation along some direction exceeds
+      this (m) says nothing along it (a straight street with nothing across it: its posterior is flat
+      along the street, and its mean there is merely where the search sat); the filter takes only
+      the match's other directions (that direction's variance is set to `UNINFORMATIVE_VAR_M2`).
+      0 = take every match as it is.
     widen_max_steps: while 3 sigma of the filter's position (yaw) exceeds the matcher's search, the
       scan is also matched from predictions 1.6 search ranges apart, up to this many per side and
       axis (1: a 3 x 3 grid, and +-1.6 x the yaw search); 0 = never.
@@ -91,6 +98,9 @@ class LocalizerConfig:
     # filter's) grows, so a pose the matcher no longer confirms is never published as confident.
     failure_doubt_m: float = 1.5
     failure_doubt_deg: float = 2.0
+    # A flat posterior's mean fused as a position pulled a stopped car's track 10 m along a street
+    # onto a look-alike, then claimed 0.5 m (soak under load): such a direction must carry nothing.
+    uninformative_std_m: float = 1.5
     widen_max_steps: int = 1
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
@@ -109,6 +119,8 @@ class LocalizerConfig:
             raise BadInputError(f"parameter 'doppler_beta_s' must be in [0, 1) s, got {self.doppler_beta_s}")
         if self.initial_std_m <= 0 or self.initial_std_deg <= 0:
             raise BadInputError("parameters 'initial_std_m' and 'initial_std_deg' must be > 0")
+        if self.uninformative_std_m < 0:
+            raise BadInputError(f"parameter 'uninformative_std_m' must be >= 0, got {self.uninformative_std_m}")
         if self.widen_max_steps < 0:
             raise BadInputError(f"parameter 'widen_max_steps' must be >= 0, got {self.widen_max_steps}")
         if self.failure_doubt_m < 0 or self.failure_doubt_deg < 0:
@@ -445,30 +457,60 @@ class Localizer:
             poses += [pred @ Pose2(0.0, 0.0, turn), pred @ Pose2(0.0, 0.0, -turn)]
         return poses
 
+    def _usable(self, match: MatchResult) -> bool:
+        """Off the search edge, at `min_confidence` and not weak: a match the filter may take."""
+        return not match.at_edge and match.confidence >= self.cfg.min_confidence and not self.health.is_weak(
+            match.confidence)
+
     def _match_and_update(self, scan: PolarScan) -> tuple[MatchResult | None, UpdateOutcome | None]:
         sm = self.scan_matcher
         poses = self._search_poses()
         self.searched_poses = len(poses)
         bev = sm.bev(scan, sm.cfg.radar_px, self._velocity)
-        best = None
-        for base in poses:
-            if base is not poses[0] and not self.covers(base):
-                continue
-            cand = sm.match_at(bev, base, refine=False)
-            if best is None or (best[0].at_edge and not cand[0].at_edge) or (
-                    cand[0].at_edge == best[0].at_edge and cand[0].confidence > best[0].confidence):
-                best = cand
+        best = sm.match_at(bev, poses[0], refine=False)
+        if not self._usable(best[0]):
+            # The prediction's own search failed: a neighbouring one may hold the place. Only then:
+            # the widened cells see look-alikes 10 m along a straight street that can match better
+            # than the right place, and a best-confidence pick walked the track onto them.
+            for base in poses[1:]:
+                if not self.covers(base):
+                    continue
+                cand = sm.match_at(bev, base, refine=False)
+                if (best[0].at_edge and not cand[0].at_edge) or (
+                        cand[0].at_edge == best[0].at_edge and cand[0].confidence > best[0].confidence):
+                    best = cand
         match, z, r = best
-        if match.at_edge or match.confidence < self.cfg.min_confidence:
-            return match, None
-        if self.health.is_weak(match.confidence):
-            return match, None  # weak: a flatter posterior than this place gives (wrong place?)
+        if not self._usable(match):
+            return match, None  # at the edge, too flat, or weak (a flatter posterior than this place gives)
         base = self.health.baseline
         if self.health.lost and not math.isnan(base) and match.confidence < self.cfg.verification.bar(base):
             # While lost the covariance is wide and the gate lets look-alike matches through: only a
             # match as strong as a verified place may pull the dead-reckoned track (or end the loss).
             return match, None
-        return match, self.ekf.update(z, r)
+        return match, self.ekf.update(z, informative_part(r, self.cfg.uninformative_std_m))
+
+
+def informative_part(r: np.ndarray, max_std_m: float) -> np.ndarray:
+    """A match covariance (3x3, x m, y m, yaw rad) with each position direction (eigenvector of its
+    xy block) whose standard deviation exceeds `max_std_m` made uninformative (`UNINFORMATIVE_VAR_M2`);
+    `max_std_m` 0 = unchanged."""
+    r = 0.5 * (np.asarray(r, dtype=np.float64) + np.asarray(r, dtype=np.float64).T)
+    if max_std_m <= 0:
+        return r
+    w, v = np.linalg.eigh(r[:2, :2])
+    flat = w > max_std_m ** 2
+    if not flat.any():
+        return r
+    # Decouple the flat direction from the rest (its correlations carry no information either).
+    t = np.eye(3)
+    t[:2, :2] = v
+    rot = t.T @ r @ t  # in the eigenbasis
+    for i in np.flatnonzero(flat):
+        rot[i, :] = 0.0
+        rot[:, i] = 0.0
+        rot[i, i] = UNINFORMATIVE_VAR_M2
+    out = t @ rot @ t.T
+    return 0.5 * (out + out.T)
 
 
 @dataclass(frozen=True)
