@@ -55,15 +55,7 @@ def load_config(cls: type[T], source: str | Path | dict | None = None, prefix: s
     elif isinstance(source, dict):
         data = source
     else:
-        path = Path(source)
-        if not path.is_file():
-            raise BadInputError(f"config file {path} does not exist: pass an existing YAML file")
-        try:
-            data = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise BadInputError(f"config file {path} is not valid YAML: {exc}") from exc
-        if not isinstance(data, dict):
-            raise BadInputError(f"config file {path} must hold a mapping of parameters")
+        data = read_yaml_mapping(source)
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     kwargs = {}
@@ -79,6 +71,49 @@ def load_config(cls: type[T], source: str | Path | dict | None = None, prefix: s
         if isinstance(exc, BadInputError):
             raise
         raise BadInputError(f"invalid {cls.__name__} configuration: {exc}") from exc
+
+
+def read_yaml_mapping(source: str | Path) -> dict:
+    """The mapping a YAML file holds; `BadInputError` naming the file when it is missing, not YAML
+    or not a mapping."""
+    path = Path(source)
+    if not path.is_file():
+        raise BadInputError(f"config file {path} does not exist: pass an existing YAML file")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise BadInputError(f"config file {path} is not valid YAML: {exc}") from exc
+    if not isinstance(data, dict):
+        raise BadInputError(f"config file {path} must hold a mapping of parameters")
+    return data
+
+
+def section_of_params_file(source: str | Path, section: str) -> dict:
+    """The nested mapping of parameters `section.*` in a file, read either as a ROS 2 params file
+    (`node: ros__parameters: {section.a.b: v, ...}` with one node, e.g. config/tracker.yaml as it is
+    shipped; the node's other parameters are not this section's and are left out) or as a plain
+    mapping of the section's fields (`{a: {b: v}}`)."""
+    data = read_yaml_mapping(source)
+    nodes = [v for v in data.values() if isinstance(v, dict) and "ros__parameters" in v]
+    if not nodes:
+        return data
+    if len(nodes) != 1 or len(data) != 1:
+        raise BadInputError(f"config file {source} holds parameters of {len(data)} nodes: pass a file with one node's")
+    params = nodes[0]["ros__parameters"] or {}
+    if not isinstance(params, dict):
+        raise BadInputError(f"config file {source}: ros__parameters must be a mapping")
+    out: dict = {}
+    for key, value in params.items():
+        parts = str(key).split(".")
+        if parts[0] != section or len(parts) < 2:
+            continue
+        node = out
+        for part in parts[1:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise BadInputError(f"config file {source}: parameter '{key}' clashes with another one")
+        node[parts[-1]] = value
+    return out
 
 
 def flatten_fields(cls: type, prefix: str = "") -> list[tuple[str, Any, Any]]:

@@ -22,16 +22,26 @@ from radar_lidar_loc.errors import BadInputError
 OXFORD_META_COLUMNS = 11
 LAYOUTS = ("oxford", "azimuth_rows", "mulran")
 
+# Navtech CTS350-X (the radar of Oxford Radar RobotCar and of our simulator): every default that
+# is a property of the sensor comes from these.
+CTS350X_AZIMUTHS = 400
+CTS350X_RANGE_BINS = 3768
+CTS350X_RANGE_RESOLUTION_M = 0.0432  # m per range bin
+CTS350X_ENCODER_SIZE = 5600  # encoder counts per revolution
+CTS350X_ROTATION_HZ = 4.0
+# Doppler range shift (s: m of apparent range per m/s of radial speed; Burnett et al. 2021).
+CTS350X_DOPPLER_BETA_S = 0.049
+
 
 @dataclass(frozen=True)
 class RadarParams:
     """Sensor parameters (defaults: Navtech CTS350-X as in Oxford Radar RobotCar)."""
 
-    azimuths: int = 400
-    range_bins: int = 3768
-    range_resolution_m: float = 0.0432
-    encoder_size: int = 5600
-    rotation_hz: float = 4.0
+    azimuths: int = CTS350X_AZIMUTHS
+    range_bins: int = CTS350X_RANGE_BINS
+    range_resolution_m: float = CTS350X_RANGE_RESOLUTION_M
+    encoder_size: int = CTS350X_ENCODER_SIZE
+    rotation_hz: float = CTS350X_ROTATION_HZ
 
     def __post_init__(self) -> None:
         if self.azimuths <= 1 or self.range_bins <= 0:
@@ -56,8 +66,8 @@ class PolarScan:
     intensities: np.ndarray
     timestamps_us: np.ndarray
     encoder_values: np.ndarray
-    range_resolution_m: float = 0.0432
-    encoder_size: int = 5600
+    range_resolution_m: float = CTS350X_RANGE_RESOLUTION_M
+    encoder_size: int = CTS350X_ENCODER_SIZE
     valid: np.ndarray | None = field(default=None)
 
     def __post_init__(self) -> None:
@@ -98,7 +108,8 @@ class PolarScan:
 
     # ------------------------------------------------------------------ readers
     @staticmethod
-    def from_oxford_array(raw: np.ndarray, range_resolution_m: float = 0.0432, encoder_size: int = 5600) -> PolarScan:
+    def from_oxford_array(raw: np.ndarray, range_resolution_m: float = CTS350X_RANGE_RESOLUTION_M,
+                        encoder_size: int = CTS350X_ENCODER_SIZE) -> PolarScan:
         """Parse an Oxford-layout uint8 array (A, 11 + B) into a scan."""
         raw = np.asarray(raw)
         if raw.dtype != np.uint8 or raw.ndim != 2:
@@ -124,7 +135,8 @@ class PolarScan:
                          range_resolution_m, encoder_size, valid)
 
     @staticmethod
-    def from_oxford_png(path: str | Path, range_resolution_m: float = 0.0432, encoder_size: int = 5600) -> PolarScan:
+    def from_oxford_png(path: str | Path, range_resolution_m: float = CTS350X_RANGE_RESOLUTION_M,
+                        encoder_size: int = CTS350X_ENCODER_SIZE) -> PolarScan:
         """Read an Oxford Radar RobotCar polar PNG (see module docstring)."""
         path = Path(path)
         if not path.is_file():
@@ -365,11 +377,11 @@ class RadarInputConfig:
     """
 
     layout: str = "oxford"
-    azimuths: int = 400
-    range_bins: int = 3768
-    range_resolution_m: float = 0.0432
-    encoder_size: int = 5600
-    rotation_hz: float = 4.0
+    azimuths: int = CTS350X_AZIMUTHS
+    range_bins: int = CTS350X_RANGE_BINS
+    range_resolution_m: float = CTS350X_RANGE_RESOLUTION_M
+    encoder_size: int = CTS350X_ENCODER_SIZE
+    rotation_hz: float = CTS350X_ROTATION_HZ
 
     def __post_init__(self) -> None:
         _check_layout(self.layout)

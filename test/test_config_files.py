@@ -68,3 +68,31 @@ def test_config_dump_prints_every_parameter_with_its_default(node, capsys):
         assert "normalised entropy" in line, line
     shipped = yaml.safe_load((CONFIG / f"{node}.yaml").read_text())[node]["ros__parameters"]
     assert set(shipped) <= set(dumped)
+
+
+def test_a_tracker_params_file_as_it_is_configures_the_offline_localizer(tmp_path):
+    """`rll eval tracking --config` reads the tracker's params file as shipped (its `localizer.*`
+    parameters; the node-only ones are not the localizer's) or a plain mapping of the fields."""
+    from radar_lidar_loc.config import load_config, section_of_params_file
+    from radar_lidar_loc.errors import BadInputError
+    from radar_lidar_loc.tracking.localizer import LocalizerConfig
+
+    assert load_config(LocalizerConfig, section_of_params_file(CONFIG / "tracker.yaml", "localizer")) == LocalizerConfig()
+    params = yaml.safe_load((CONFIG / "tracker.yaml").read_text())
+    params["tracker"]["ros__parameters"].update({"localizer.health.lost_after_failures": 5,
+                                                 "localizer.matcher.search_px": 10, "radar.layout": "mulran"})
+    f = tmp_path / "mine.yaml"
+    f.write_text(yaml.safe_dump(params))
+    cfg = load_config(LocalizerConfig, section_of_params_file(f, "localizer"))
+    assert cfg.health.lost_after_failures == 5 and cfg.matcher.search_px == 10 and cfg.method == "shared_embedding"
+    plain = tmp_path / "plain.yaml"
+    plain.write_text("health: {lost_after_failures: 4}\n")
+    assert load_config(LocalizerConfig, section_of_params_file(plain, "localizer")).health.lost_after_failures == 4
+    params["tracker"]["ros__parameters"]["localizer.health.lost_afterr"] = 1
+    f.write_text(yaml.safe_dump(params))
+    with pytest.raises(BadInputError, match="health.lost_afterr"):
+        load_config(LocalizerConfig, section_of_params_file(f, "localizer"))
+    two = tmp_path / "two.yaml"
+    two.write_text(yaml.safe_dump({"tracker": {"ros__parameters": {}}, "map_server": {"ros__parameters": {}}}))
+    with pytest.raises(BadInputError, match="2 nodes"):
+        section_of_params_file(two, "localizer")

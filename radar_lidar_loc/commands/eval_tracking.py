@@ -24,8 +24,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--query", required=True, type=Path, help="query session bag directory")
     parser.add_argument("--json", required=True, type=Path, help="metrics JSON to write")
     parser.add_argument("--tum", required=True, type=Path, help="TUM trajectory of the shared-embedding localizer")
-    parser.add_argument("--config", type=Path, help="YAML with LocalizerConfig fields (e.g. config/tracker.yaml's "
-                                                    "tracker.ros__parameters.localizer section as a plain mapping)")
+    parser.add_argument("--config", type=Path,
+                        help="the tracker node's params file (e.g. config/tracker.yaml as it is: its localizer.* "
+                             "parameters are used), or a YAML mapping of LocalizerConfig fields")
     parser.add_argument("--weights", type=Path, help="tracking weights (default: the shipped ones)")
     parser.add_argument("--global-weights", type=Path, help="place-recognition weights (default: the shipped ones)")
     parser.add_argument("--initial", choices=["global", "ground_truth"], default="global",
@@ -39,13 +40,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from radar_lidar_loc.config import load_config
+    from radar_lidar_loc.config import load_config, section_of_params_file
     from radar_lidar_loc.datasets.session import Session
     from radar_lidar_loc.evaluation.tracking import TrackingEvalConfig, TrackingPipeline, TrackingResult
     from radar_lidar_loc.mapping.store import MapStore
     from radar_lidar_loc.tracking.localizer import LocalizerConfig
 
-    localizer = load_config(LocalizerConfig, args.config) if args.config else LocalizerConfig()
+    localizer = (load_config(LocalizerConfig, section_of_params_file(args.config, "localizer")) if args.config
+                 else LocalizerConfig())
     if args.weights:
         localizer = dataclasses.replace(localizer, weights=str(args.weights))
     cfg = TrackingEvalConfig(methods=tuple(args.methods), initial=args.initial, max_frames=args.max_frames,

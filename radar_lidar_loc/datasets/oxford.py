@@ -51,8 +51,7 @@ from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2, body_velocity
 from radar_lidar_loc.radar import PolarScan, RadarParams
 
-OXFORD_RADAR = RadarParams(azimuths=400, range_bins=3768, range_resolution_m=0.0432, encoder_size=5600,
-                           rotation_hz=4.0)
+OXFORD_RADAR = RadarParams()  # the Navtech CTS350-X defaults
 _REL_COLUMNS = ("source_timestamp", "destination_timestamp", "x", "y", "yaw")
 # Oxford frame (x fwd, y right, z down) <-> REP-103 (x fwd, y left, z up): conjugation by this.
 _FLIP = np.diag([1.0, -1.0, -1.0])

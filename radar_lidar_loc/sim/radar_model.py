@@ -38,7 +38,7 @@ import numpy as np
 
 from radar_lidar_loc.config import load_config
 from radar_lidar_loc.geometry import Pose2
-from radar_lidar_loc.radar import PolarScan, RadarParams
+from radar_lidar_loc.radar import CTS350X_DOPPLER_BETA_S, PolarScan, RadarParams
 from radar_lidar_loc.sim import materials as M
 from radar_lidar_loc.sim.cars import Boxes
 from radar_lidar_loc.sim.raycast import march, overlay_boxes
@@ -84,7 +84,7 @@ class RadarModelParams:
     diffuse_floor: float = 0.15  # backscatter at grazing incidence (window frames, ledges, pipes)
     near_fade_m: float = 3.0  # calibrated: near-range sensitivity control: power * (r^2 / (r^2 + r0^2))^2
     penetration_m: float = 0.4  # calibrated: rough facades: returns decaying over this depth behind the face
-    doppler_beta: float = 0.049  # Doppler range shift (m per m/s of radial speed)
+    doppler_beta: float = CTS350X_DOPPLER_BETA_S  # Doppler range shift (m per m/s of radial speed)
 
 
 def load_radar_model(path: str | Path | None = None) -> RadarModelParams:

@@ -36,7 +36,7 @@ import numpy as np
 
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
-from radar_lidar_loc.radar import PolarScan
+from radar_lidar_loc.radar import CTS350X_DOPPLER_BETA_S, PolarScan
 from radar_lidar_loc.tracking.filter import FilterConfig, PoseEKF, UpdateOutcome
 from radar_lidar_loc.tracking.map_window import MapView, MapWindowConfig
 from radar_lidar_loc.tracking.matcher import MatcherConfig, MatchResult
@@ -69,7 +69,7 @@ class LocalizerConfig:
     weights: tracking-net weights file; "" = the shipped `nn/weights/tracking.pt`.
     motion_compensation: de-skew each scan with the current velocity before matching.
     doppler_beta_s: the radar's Doppler range shift (s: m per m/s of radial speed; Navtech CTS350-X
-      0.049), undone with the de-skew's velocity for the handcrafted matcher and for tracking
+      `radar.CTS350X_DOPPLER_BETA_S`), undone with the de-skew's velocity for the handcrafted matcher and for tracking
       weights trained with the correction (their record's `doppler_beta_s` > 0).
     min_confidence: matches below this (1 - normalised entropy) are not used.
     initial_std_m, initial_std_deg: covariance given to a pose from /initialpose without one.
@@ -90,7 +90,7 @@ class LocalizerConfig:
     method: str = "shared_embedding"
     weights: str = ""
     motion_compensation: bool = True
-    doppler_beta_s: float = 0.049
+    doppler_beta_s: float = CTS350X_DOPPLER_BETA_S
     min_confidence: float = 0.1
     initial_std_m: float = 1.0
     initial_std_deg: float = 2.0

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from radar_lidar_loc.geometry import Pose2, compose_jacobian_left, rot3
-from radar_lidar_loc.radar import PolarScan
+from radar_lidar_loc.radar import CTS350X_DOPPLER_BETA_S, PolarScan
 from radar_lidar_loc.tracking.bev import radar_bev
 from radar_lidar_loc.tracking.map_window import MapView
 from radar_lidar_loc.tracking.matcher import LearnedEmbedder, Matcher, MatcherConfig, MatchResult, RawEmbedder
@@ -42,7 +42,7 @@ class ScanMatcher:
     """
 
     def __init__(self, embedder, matcher_cfg: MatcherConfig, map_view: MapView, base_to_radar: Pose2 = Pose2(),
-                 motion_compensation: bool = True, doppler_beta_s: float = 0.049) -> None:
+                 motion_compensation: bool = True, doppler_beta_s: float = CTS350X_DOPPLER_BETA_S) -> None:
         self.matcher = Matcher(embedder, matcher_cfg)
         self.cfg = matcher_cfg
         self.map = map_view
