@@ -1,6 +1,6 @@
 """radar_lidar_loc: localize a spinning radar on a lidar map built from an earlier drive.
 
-The stable public API (DESIGN.md contract 5) is `radar_lidar_loc.radar.PolarScan` and
+The stable public API (docs/contracts.md §5) is `radar_lidar_loc.radar.PolarScan` and
 `radar_lidar_loc.mapping.MapStore`; everything else may move.
 """
 

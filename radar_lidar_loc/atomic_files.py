@@ -2,8 +2,9 @@
 
 Every writer here writes a temporary sibling of its target (same directory, so the rename stays on
 one file system) and renames it over the target with `os.replace`: a reader, or a run stopped half
-way, sees the old file or the new one, never half of one (DESIGN.md: no half-written output that
-looks complete). On an error the temporary file is removed and the target is left as it was.
+way, sees the old file or the new one, never half of one (docs/contracts.md, Conventions: no
+half-written output that looks complete). On an error the temporary file is removed and the target
+is left as it was.
 This is the package's only copy of that pattern; use it for every output file.
 """
 
@@ -64,8 +65,8 @@ def write_json(path: str | Path, data: Any, *, indent: int = 2, nan_as_null: boo
     """Write `data` as JSON (`indent` spaces, a final newline) to `path` atomically.
 
     nan_as_null: strict JSON (`json_safe`: NaN and infinities become null). Without it NaN is
-    written as `NaN`, as Python's json module reads it back (the evaluation JSONs of DESIGN.md
-    contract 3 mark a figure that could not be measured so).
+    written as `NaN`, as Python's json module reads it back (the evaluation JSONs of
+    docs/contracts.md §3 mark a figure that could not be measured so).
     """
     if nan_as_null:
         data = json_safe(data)

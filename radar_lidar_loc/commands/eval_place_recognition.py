@@ -1,4 +1,4 @@
-"""`rll eval place-recognition --map MAP --query SESSION --json FILE` (DESIGN.md contract 3).
+"""`rll eval place-recognition --map MAP --query SESSION --json FILE` (docs/contracts.md §3).
 
 Recall@1 at `--threshold` (3 m) for L2L, R2R and R2L, Scan Context and the shared embedding in one
 run, plus the sequence (`--sequence`) and verification (`--verify-every`) rows: the pipeline is

@@ -25,7 +25,7 @@ import numpy as np
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 
-_MIN_VARIANCE = 1e-8  # per step: a covariance is never exactly zero (DESIGN.md contract 4)
+_MIN_VARIANCE = 1e-8  # per step: a covariance is never exactly zero (docs/contracts.md §4)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Session bags (DESIGN.md contract 1): writer and streaming reader.
+"""Session bags (docs/contracts.md §1): writer and streaming reader.
 
 A session is one rosbag2 directory (storage `mcap` by default, `sqlite3` accepted) holding
 
@@ -497,7 +497,7 @@ class Session:
                 if conn.msgtype != TOPIC_TYPES[conn.topic]:
                     self.close()
                     raise BadInputError(f"session {self.path}: topic {conn.topic} has type {conn.msgtype}, "
-                                        f"expected {TOPIC_TYPES[conn.topic]} (DESIGN.md contract 1)")
+                                        f"expected {TOPIC_TYPES[conn.topic]} (docs/contracts.md §1)")
                 self._conns.setdefault(conn.topic, []).append(conn)
         if not self._conns:
             self.close()

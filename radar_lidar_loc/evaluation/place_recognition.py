@@ -1,8 +1,8 @@
 """The offline place-recognition pipeline: Recall@1 of Scan Context and the shared embedding.
 
 `PlaceRecognitionPipeline(store, session, PlaceRecognitionEvalConfig()).run()` is what
-`rll eval place-recognition` runs; `PlaceRecognitionResult.to_json()` is its JSON (DESIGN.md
-contract 3 plus `sequence` and `verification`), `.write` writes it and the recall plot, `.table`
+`rll eval place-recognition` runs; `PlaceRecognitionResult.to_json()` is its JSON (docs/contracts.md
+§3 plus `sequence` and `verification`), `.write` writes it and the recall plot, `.table`
 is the printed Table I. One module of ~480 lines on purpose: it defines every row of that table,
 and the rows share their queries, database and hit rule.
 

@@ -7,7 +7,7 @@ every relocalization from global localization; the baselines `odometry_only` (de
 `handcrafted` (the same search on the raw radar BEV against the occupancy map) start from the
 main method's first pose, and `handcrafted` then relocalizes through the same global localizer.
 The `TrackingResult` holds each method's trajectory with the ground truth at the same frames, its
-figures (DESIGN.md contract 3, `TrackingResult.to_json`) and writes them with the TUM files and
+figures (docs/contracts.md §3, `TrackingResult.to_json`) and writes them with the TUM files and
 plots (`TrackingResult.write`).
 
 Used by `rll eval tracking`, `rll demo` (its offline rows) and `evaluation.real_data` (`make bench`
@@ -140,7 +140,7 @@ class TrackingResult:
         return next(iter(self.methods))
 
     def to_json(self) -> dict:
-        """The JSON of `rll eval tracking` (DESIGN.md contract 3 plus `frames_on_map`)."""
+        """The JSON of `rll eval tracking` (docs/contracts.md §3, with `frames_on_map`)."""
         return {"sequence": self.sequence, "frames": len(self.truth),
                 "distance_m": round(path_length(self.truth), 2), "frames_on_map": self.frames_on_map,
                 "methods": {m: r.to_json() for m, r in self.methods.items()}}

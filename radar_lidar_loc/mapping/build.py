@@ -1,4 +1,4 @@
-"""`build_map`: a map store (DESIGN.md contract 2) from a session's lidar scans and ground truth.
+"""`build_map`: a map store (docs/contracts.md §2) from a session's lidar scans and ground truth.
 
 Per lidar sweep (streamed, never all in memory): the sweep's points (lidar frame) are lifted to
 heights above the ground (`lidar.mount_z_m` of session.yaml, along `lidar.ground_normal` when the

@@ -1,4 +1,4 @@
-"""`map.yaml` content (DESIGN.md contract 2): one function that writes it for every producer."""
+"""`map.yaml` content (docs/contracts.md §2): one function that writes it for every producer."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""`MapStore` (public API, DESIGN.md contract 5): a map store directory opened lazily.
+"""`MapStore` (public API, docs/contracts.md §5): a map store directory opened lazily.
 
 Layout (contract 2): `map.yaml`, `tiles/<id>.png`, `keyframes/`. Tiles are read on demand into a
 bounded LRU cache, so the memory a store uses is set by `cache_tiles`, not by the map's size.

@@ -6,7 +6,7 @@ linearly with the database: about 1 GFLOP/s-bound, i.e. sub-millisecond for a 1 
 keyframes at 2 m) and a few milliseconds for 100 km (50 000 keyframes, 200 MB of descriptors);
 see docs/place_recognition.md for measurements.
 
-Cache (DESIGN.md contract 2): ``MAP/keyframes/descriptors_<weightshash>.npz`` (allow_pickle=False)
+Cache (docs/contracts.md §2): ``MAP/keyframes/descriptors_<weightshash>.npz`` (allow_pickle=False)
 holding ``ids`` (K,) int64, ``descriptors`` (K, D) float32 and ``embeddings`` (K, rings, sectors)
 float16 (for yaw estimation), plus ``source_sha`` (a hash of the keyframe images they came from,
 so a rebuilt map invalidates the cache).

@@ -1,4 +1,4 @@
-"""`map_server` node (DESIGN.md contract 4): serves a map store as nav_msgs/OccupancyGrid.
+"""`map_server` node (docs/contracts.md §4): serves a map store as nav_msgs/OccupancyGrid.
 
 Publishes (reliable + transient_local, so late subscribers get the last message):
 - `/map`: the whole map, area-downsampled to `full_map_resolution_m`, once at start.

@@ -1,6 +1,6 @@
 """Simulated session pairs: a map drive and a query drive of one world on two different days.
 
-Writes through `radar_lidar_loc.datasets.session.SessionWriter` only (DESIGN.md contract 1).
+Writes through `radar_lidar_loc.datasets.session.SessionWriter` only (docs/contracts.md §1).
 No wall-clock time anywhere: stamps start at a fixed epoch, so the same (world, seed, length)
 gives byte-identical bags.
 """
@@ -140,7 +140,7 @@ def write_drive(gen: SampleGenerator, path: Path, nodes: list[int], day: int, se
 def simulate_session_pair(world: str | World, seed: int, length_m: float, out_dir: str | Path,
                           storage: str = "mcap", force: bool = False,
                           progress: Callable[[str, float], None] | None = None) -> dict:
-    """Write `out_dir/map_session/` and `out_dir/query_session/` (contract 3 of DESIGN.md).
+    """Write `out_dir/map_session/` and `out_dir/query_session/` (docs/contracts.md §3).
 
     Both drives go through the same static world on different days (other parked cars and
     traffic, lane offsets, speeds, stops, sensor noise); the query follows most of the map
