@@ -23,7 +23,7 @@ $(STAMP): requirements-dev.txt setup.py pyproject.toml
 
 test: setup
 	$(PY) -m ruff check .
-	$(PY) -m pytest -q test -m "not live_load"
+	$(PY) -m pytest -q --durations=25 test -m "not live_load"
 
 # The slow checks beside the test suite: the soak (30 minutes of the demo drive looped through
 # the live nodes; README, "Reliability").

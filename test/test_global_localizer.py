@@ -220,10 +220,8 @@ def _assert_one_line_not_weights(message: str, path: Path) -> None:
 NODE = ["-m", "radar_lidar_loc.ros.global_localizer_node", "--ros-args"]
 
 
-def _env(ros_env: dict, domain: int) -> dict:
-    env = dict(ros_env)
-    env["ROS_DOMAIN_ID"] = str(domain)  # this helper's range: 130-139
-    return env
+def _env(ros_env: dict) -> dict:
+    return dict(ros_env)  # on the test's own random domain (conftest.ros_env)
 
 
 TRIGGER_CLIENT = """
@@ -253,7 +251,7 @@ def test_node_publishes_pose_near_truth_rejects_bad_scans_and_relocalizes(small_
     from radar_lidar_loc.geometry import quaternion_to_yaw
 
     mdir, gen, poses = small_map
-    env = _env(ros_env, 131)
+    env = _env(ros_env)
     # A few query-day scans along the street: the node localizes the first and retries on the
     # following ones until a match is confident.
     scans = tmp_path / "scans"
@@ -385,7 +383,7 @@ def test_node_lives_on_with_unreadable_map_tiles(small_map, tmp_path, ros_env, p
     from conftest import TOOLS
 
     src, gen, poses = small_map
-    env = _env(ros_env, 134)
+    env = _env(ros_env)
     mdir = tmp_path / "map"
     shutil.copytree(src, mdir)
     scans = _query_scans(gen, poses, tmp_path / "scans")
@@ -440,7 +438,7 @@ def test_node_counts_and_survives_other_localization_errors(small_map, tmp_path,
     from radar_lidar_loc.ros.global_localizer_node import GlobalLocalizerNode
 
     src, gen, poses = small_map
-    env = _env(ros_env, 135)
+    env = _env(ros_env)
     for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RLL_TORCH_THREADS"):
         monkeypatch.setenv(key, env[key])
     mdir = tmp_path / "map"
@@ -484,7 +482,7 @@ def test_node_counts_and_survives_other_localization_errors(small_map, tmp_path,
 
 
 def test_node_refuses_to_start_without_map_or_with_bad_weights(tmp_path, ros_env, processes):
-    env = _env(ros_env, 132)
+    env = _env(ros_env)
     p = processes.python([*NODE, "-p", f"map_dir:={tmp_path / 'no_map'}"], env)
     out, _ = p.communicate(timeout=60)
     assert p.returncode == 1 and "map" in out.lower() and "fatal" in out
@@ -566,7 +564,7 @@ def test_node_answers_from_a_sequence_when_odometry_flows(small_map, tmp_path, r
     from radar_lidar_loc.datasets.session import SessionInfo, SessionWriter
 
     mdir, gen, poses = small_map
-    env = _env(ros_env, 133)
+    env = _env(ros_env)
     bag = tmp_path / "drive"
     drive = [poses[i] @ Pose2(0.2, 0.5, math.radians(8.0)) for i in range(30, 70, 2)]  # 20 scans, 2 m apart
     t0 = 1_700_000_000_000_000_000

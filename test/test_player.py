@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -67,10 +68,10 @@ SUBSCRIBER = textwrap.dedent('''
 ''')
 
 
-def _env(domain: int) -> dict[str, str]:
+def _env() -> dict[str, str]:
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(domain)
+    env["ROS_DOMAIN_ID"] = str(random.randint(101, 119))  # a run of its own: two test runs may share the machine
     env["PYTHONUNBUFFERED"] = "1"
     return env
 
@@ -109,7 +110,7 @@ def _start_sink(procs: Processes, tmp_path: Path, env: dict, want: int, timeout:
 
 def test_player_replays_radar_with_recorded_timing(session_path, tmp_path, processes):
     procs = processes
-    env = _env(111)
+    env = _env()
     bag = _bag_radar(session_path)
     sink, out = _start_sink(procs, tmp_path, env, len(bag), 40.0)
     # the `player` executable (rll play is the same code: test_player_bad_input runs it in-process)
@@ -135,7 +136,7 @@ def test_player_replays_radar_with_recorded_timing(session_path, tmp_path, proce
 
 def test_player_topics_filter_offset_and_loop(session_path, tmp_path, processes):
     procs = processes
-    env = _env(112)
+    env = _env()
     bag = _bag_radar(session_path)
     with Session(session_path) as s:
         start = s._reader.start_time
@@ -160,7 +161,7 @@ def test_player_topics_filter_offset_and_loop(session_path, tmp_path, processes)
 def test_player_bad_input(session_path, tmp_path, capsys, monkeypatch):
     from radar_lidar_loc.cli import main as rll
 
-    for key, value in _env(113).items():
+    for key, value in _env().items():
         monkeypatch.setenv(key, value)
     assert rll(["play", str(tmp_path / "nope")]) == 2
     assert "does not exist" in capsys.readouterr().err
