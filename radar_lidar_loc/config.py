@@ -6,19 +6,22 @@ import dataclasses
 import re
 import typing
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import yaml
 
 from radar_lidar_loc.errors import BadInputError
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")
 
 
 def _coerce(name: str, value: Any, ftype: Any) -> Any:
     """Convert a YAML value to the field's declared type, or raise naming the field."""
     origin = typing.get_origin(ftype)
-    if dataclasses.is_dataclass(ftype) and isinstance(value, dict):
+    if isinstance(ftype, type) and dataclasses.is_dataclass(ftype) and isinstance(value, dict):
         return load_config(ftype, value, prefix=f"{name}.")
     if ftype is bool:
         if isinstance(value, bool):
@@ -123,8 +126,12 @@ def flatten_fields(cls: type, prefix: str = "") -> list[tuple[str, Any, Any]]:
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         t = hints[f.name]
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-        if dataclasses.is_dataclass(t):
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        else:
+            assert f.default_factory is not dataclasses.MISSING, f"config field {prefix}{f.name} has no default"
+            default = f.default_factory()
+        if isinstance(t, type) and dataclasses.is_dataclass(t):
             out.extend(flatten_fields(t, f"{prefix}{f.name}."))
         else:
             out.append((f"{prefix}{f.name}", default, t))

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 
@@ -15,6 +16,10 @@ import numpy as np
 UNUSED_AXIS_VARIANCE = 1e-6
 
 
+@overload
+def wrap_angle(angle: float) -> float: ...
+@overload
+def wrap_angle(angle: np.ndarray) -> np.ndarray: ...
 def wrap_angle(angle: float | np.ndarray) -> float | np.ndarray:
     """Wrap radians to [-pi, pi)."""
     wrapped = (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi

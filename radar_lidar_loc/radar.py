@@ -104,7 +104,7 @@ class PolarScan:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.intensities.shape  # type: ignore[return-value]
+        return self.intensities.shape
 
     # ------------------------------------------------------------------ readers
     @staticmethod
@@ -263,6 +263,7 @@ class PolarScan:
         map_u, map_v = self._polar_source(px, py, vx, vy, yaw_rate)
         padded = np.concatenate([self.intensities[-1:], self.intensities, self.intensities[:1]], axis=0)
         out = cv2.remap(padded, map_u, map_v, cv2.INTER_LINEAR)
+        assert self.valid is not None  # set in __post_init__
         return PolarScan(out, np.full(a, self.stamp_us, dtype=np.int64), self.encoder_values.copy(),
                          self.range_resolution_m, self.encoder_size, self.valid.copy())
 

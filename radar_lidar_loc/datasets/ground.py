@@ -18,6 +18,7 @@ plane `n . p + d = 0` (unit `n` pointing up). Height of a point `p` above the gr
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -250,7 +251,7 @@ def check_height_arg(name: str, value: float | None) -> float | None:
     return float(value)
 
 
-def needs_ground_fit(sensors: dict[str, np.ndarray | None], lidar: str, lidar_height_m: float | None,
+def needs_ground_fit(sensors: Mapping[str, np.ndarray | None], lidar: str, lidar_height_m: float | None,
                      radar_height_m: float | None) -> bool:
     """Whether the lidar's height must be estimated: it is neither given nor follows from a given
     radar height through a known vertical offset (see `mount_heights`)."""
@@ -259,7 +260,7 @@ def needs_ground_fit(sensors: dict[str, np.ndarray | None], lidar: str, lidar_he
     return radar_height_m is None or sensors.get("radar") is None or sensors.get(lidar) is None
 
 
-def mount_heights(sensors: dict[str, np.ndarray | None], origin: str, lidar: str, estimate: GroundEstimate | None,
+def mount_heights(sensors: Mapping[str, np.ndarray | None], origin: str, lidar: str, estimate: GroundEstimate | None,
                   lidar_height_m: float | None = None, radar_height_m: float | None = None) -> dict:
     """The session.yaml `lidar` fields that give the mounting heights, and how each was found.
 
@@ -287,7 +288,9 @@ def mount_heights(sensors: dict[str, np.ndarray | None], origin: str, lidar: str
         if name in given:
             heights[name], how[name] = given[name], "given"
         elif anchor is not None and pos is not None:
-            heights[name] = given[anchor] + float(pos[2] - sensors[anchor][2])
+            anchor_pos = sensors[anchor]
+            assert anchor_pos is not None  # the anchor is a sensor whose origin is known
+            heights[name] = given[anchor] + float(pos[2] - anchor_pos[2])
             how[name] = f"given height of {anchor} + vertical offset from the extrinsics"
         elif estimate is not None and pos is not None:
             heights[name], how[name] = estimate.height(pos), "estimated from the lidar's ground returns"

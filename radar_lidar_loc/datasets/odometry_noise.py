@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields
+from typing import Any
 
 import numpy as np
 
@@ -65,7 +66,7 @@ class OdometryNoise:
         usage = f"expected key=value pairs separated by commas, keys {', '.join(names)}"
         if not text or not text.strip():
             raise BadInputError(f"--odometry-noise is empty: {usage}")
-        values: dict[str, float | int] = {}
+        values: dict[str, Any] = {}  # float, but int for seed
         for part in text.split(","):
             key, sep, raw = part.partition("=")
             key, raw = key.strip(), raw.strip()

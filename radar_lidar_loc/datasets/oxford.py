@@ -269,6 +269,7 @@ def convert(src: str | Path, out: str | Path, storage: str = "mcap", overwrite: 
         if gt_span.stop - gt_span.start < 2:
             raise BadInputError(f"--odometry-noise: the ground truth ({gt_source}) has fewer than 2 poses over the "
                                 "sensors' time span: nothing to simulate odometry from")
+        assert gt_stamps is not None and gt_poses is not None  # gt_span is empty without them
         sim_odom = simulate_odometry_from_poses(gt_stamps[gt_span] * 1000, gt_poses[gt_span], odometry_noise,
                                                 1.0 / OXFORD_RADAR.rotation_hz)
         odom_info = {"source": "simulated", "simulated": True, "from": f"relative motions of {gt_source}",
@@ -289,6 +290,7 @@ def convert(src: str | Path, out: str | Path, storage: str = "mcap", overwrite: 
     # Messages are written per topic; each topic's messages are in time order.
     with SessionWriter(out, info, storage=storage, overwrite=overwrite) as writer:
         if gt_stamps is not None:
+            assert gt_poses is not None  # read together with gt_stamps
             for k in range(gt_span.start, gt_span.stop):
                 writer.write_ground_truth(int(gt_stamps[k]) * 1000, Pose2.from_array(gt_poses[k]))
         if odom is not None:

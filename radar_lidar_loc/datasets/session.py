@@ -29,7 +29,7 @@ import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -45,6 +45,10 @@ from radar_lidar_loc.geometry import (
     yaw_to_quaternion,
 )
 from radar_lidar_loc.radar import PolarScan, RadarParams, decode_image
+
+if TYPE_CHECKING:
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys.store import Typestore
 
 TOPIC_RADAR = "/radar/polar"
 TOPIC_LIDAR = "/lidar/points"
@@ -72,7 +76,7 @@ _POINTFIELD_FLOAT32 = 7
 _POINTFIELD_FLOAT64 = 8
 
 
-def _typestore():
+def _typestore() -> Typestore:
     """The ROS 2 Jazzy message definitions of rosbags (imported lazily: rosbags is not tiny)."""
     from rosbags.typesys import Stores, get_typestore
 
@@ -284,8 +288,8 @@ class SessionWriter:
         self.storage = storage
         self.compress = compress
         self.overwrite = overwrite
-        self._ts = None
-        self._writer = None
+        self._ts: Typestore | None = None
+        self._writer: Writer | None = None
         self._tmp: Path | None = None
         self._conns: dict[str, Any] = {}
         self.counts: dict[str, int] = dict.fromkeys(TOPIC_TYPES, 0)
@@ -351,12 +355,19 @@ class SessionWriter:
             self._tmp = None
 
     # -------------------------------------------------------------- messages
+    def _store(self) -> Typestore:
+        """The message definitions, set by `open`."""
+        if self._ts is None:
+            raise BadInputError("SessionWriter is not open: use it as a context manager")
+        return self._ts
+
     def _write(self, topic: str, stamp_ns: int, msg: Any) -> None:
         if self._writer is None:
             raise BadInputError("SessionWriter is not open: use it as a context manager")
-        data = self._ts.serialize_cdr(msg, TOPIC_TYPES[topic])
+        ts = self._store()
+        data = ts.serialize_cdr(msg, TOPIC_TYPES[topic])
         if topic not in self._conns:  # topics without messages stay out of the bag
-            self._conns[topic] = self._writer.add_connection(topic, TOPIC_TYPES[topic], typestore=self._ts)
+            self._conns[topic] = self._writer.add_connection(topic, TOPIC_TYPES[topic], typestore=ts)
         self._writer.write(self._conns[topic], int(stamp_ns), data)
         self.counts[topic] += 1
 
@@ -367,9 +378,10 @@ class SessionWriter:
         """
         raw = scan.to_oxford_array()
         stamp_ns = int(scan.stamp_us) * 1000
-        t = self._ts.types
+        ts = self._store()
+        t = ts.types
         msg = t["sensor_msgs/msg/Image"](
-            header=_header(self._ts, stamp_ns, FRAME_RADAR),
+            header=_header(ts, stamp_ns, FRAME_RADAR),
             height=raw.shape[0], width=raw.shape[1], encoding="mono8", is_bigendian=0,
             step=raw.shape[1], data=raw.reshape(-1),
         )
@@ -383,12 +395,13 @@ class SessionWriter:
             raise BadInputError(f"lidar points must be an (N, 3) or (N, 4) array, got shape {pts.shape}")
         cloud = np.zeros((len(pts), 4), dtype="<f4")
         cloud[:, : min(4, pts.shape[1])] = pts[:, :4]
-        t = self._ts.types
+        ts = self._store()
+        t = ts.types
         pf = t["sensor_msgs/msg/PointField"]
         fields = [pf(name=n, offset=4 * i, datatype=_POINTFIELD_FLOAT32, count=1)
                   for i, n in enumerate(("x", "y", "z", "intensity"))]
         msg = t["sensor_msgs/msg/PointCloud2"](
-            header=_header(self._ts, stamp_ns, FRAME_LIDAR), height=1, width=len(cloud), fields=fields,
+            header=_header(ts, stamp_ns, FRAME_LIDAR), height=1, width=len(cloud), fields=fields,
             is_bigendian=False, point_step=16, row_step=16 * len(cloud),
             data=cloud.reshape(-1).view(np.uint8), is_dense=bool(np.isfinite(cloud).all()),
         )
@@ -399,14 +412,15 @@ class SessionWriter:
         """Write wheel odometry: `pose` of `base_link` in `odom`; `twist` (vx, vy m/s, wz rad/s)
         in `base_link`; 3x3 covariances over (x, y, yaw) -> ROS 6x6 row-major (small positive
         variances on the unused axes; a missing covariance gets a small diagonal)."""
-        t = self._ts.types
+        ts = self._store()
+        t = ts.types
         pose_cov3 = np.diag([1e-4, 1e-4, 1e-5]) if pose_cov3 is None else np.asarray(pose_cov3, float)
         twist_cov3 = np.diag([1e-3, 1e-3, 1e-4]) if twist_cov3 is None else np.asarray(twist_cov3, float)
         vx, vy, wz = (float(v) for v in twist)
         v3 = t["geometry_msgs/msg/Vector3"]
         msg = t["nav_msgs/msg/Odometry"](
-            header=_header(self._ts, stamp_ns, FRAME_ODOM), child_frame_id=FRAME_BASE,
-            pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=_pose_msg(self._ts, pose),
+            header=_header(ts, stamp_ns, FRAME_ODOM), child_frame_id=FRAME_BASE,
+            pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=_pose_msg(ts, pose),
                                                            covariance=cov3_to_ros6x6(pose_cov3)),
             twist=t["geometry_msgs/msg/TwistWithCovariance"](
                 twist=t["geometry_msgs/msg/Twist"](linear=v3(x=vx, y=vy, z=0.0), angular=v3(x=0.0, y=0.0, z=wz)),
@@ -416,9 +430,10 @@ class SessionWriter:
 
     def write_ground_truth(self, stamp_ns: int, pose: Pose2) -> None:
         """Write the true pose of `base_link` in `map` (PoseStamped, frame `map`)."""
-        t = self._ts.types
-        msg = t["geometry_msgs/msg/PoseStamped"](header=_header(self._ts, stamp_ns, FRAME_MAP),
-                                                 pose=_pose_msg(self._ts, pose))
+        ts = self._store()
+        t = ts.types
+        msg = t["geometry_msgs/msg/PoseStamped"](header=_header(ts, stamp_ns, FRAME_MAP),
+                                                 pose=_pose_msg(ts, pose))
         self._write(TOPIC_GT, stamp_ns, msg)
 
 

@@ -124,7 +124,10 @@ def build_map(session_path: str | Path, out_dir: str | Path, config: MapBuildCon
         radar_h = config.radar_height_m
         if radar_h is None:  # session.yaml: lidar.radar_mount_z_m, or provenance.radar_mount_z_m
             radar_h = _num(info.lidar, "radar_mount_z_m", None)
-            radar_h = radar_h if radar_h is not None else _num(info.provenance, "radar_mount_z_m", lidar_h)
+            if radar_h is None:
+                radar_h = _num(info.provenance, "radar_mount_z_m", None)
+            if radar_h is None:  # neither gives it (an explicit null included): at the lidar's height
+                radar_h = lidar_h
         normal = info.lidar.get("ground_normal") if isinstance(info.lidar, dict) else None
         trajectory = session.ground_truth()
         source = {"path": str(Path(session_path).resolve()), "provenance": info.provenance}

@@ -54,7 +54,8 @@ class KeyframeWriter:
             path = self.dir / f".{name}.f32"
             arrays[name] = (np.memmap(path, dtype="<f4", mode="r", shape=(k, *self.shape)) if k
                             else np.zeros((0, *self.shape), dtype=np.float32))
-        np.savez_compressed(self.dir / "ring_sector.npz", **arrays)
+        # numpy's stub: **kwds might fill its allow_pickle: bool; these keys are array names.
+        np.savez_compressed(self.dir / "ring_sector.npz", **arrays)  # type: ignore[arg-type]
         for name in ARRAYS:
             arrays.pop(name, None)
             (self.dir / f".{name}.f32").unlink()

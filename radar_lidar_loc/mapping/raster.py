@@ -10,10 +10,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from radar_lidar_loc.mapping.tiles import TileGrid, decode_hits, encode_hits, tile_id, write_png
+from radar_lidar_loc.mapping.tiles import TileGrid, decode_hits, encode_hits, read_tile_png, tile_id, write_png
 
 
 class TileAccumulator:
@@ -75,7 +74,8 @@ class TileAccumulator:
     def _open(self, ij: tuple[int, int]) -> np.ndarray:
         s = self.grid.tile_px
         if ij in self._written:
-            img = cv2.imread(str(self.tiles_dir / f"{tile_id(*ij)}.png"), cv2.IMREAD_UNCHANGED)
+            # The tile this builder wrote and flushed; a missing or unreadable one raises BadMapError.
+            img = read_tile_png(self.tiles_dir / f"{tile_id(*ij)}.png", tile_id(*ij), s)
             tile = decode_hits(img, self.saturation)
             self.reloads += 1
         else:

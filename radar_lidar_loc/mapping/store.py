@@ -198,7 +198,9 @@ class MapStore:
         """Tile `tid` as (S, S) uint8 (north-up, see `tiles.py`), loaded through the cache."""
         if tid not in self._ids:
             raise BadInputError(f"tile '{tid}' is not in map {self.path}")
-        return self._levels(tid, 0, "raise")[0]  # type: ignore[index]
+        levels = self._levels(tid, 0, "raise")
+        assert levels is not None  # the "raise" policy raises instead of returning None
+        return levels[0]
 
     # ------------------------------------------------------------------ sampling
     def _pick_level(self, resolution_m: float) -> int:
@@ -254,7 +256,7 @@ class MapStore:
         m[1] = -affine[1] / lr
         m[1, 2] -= 0.5 + l0
         flags = cv2.WARP_INVERSE_MAP
-        values = cv2.warpAffine(region, m, (width, height), flags=cv2.INTER_LINEAR | flags,
+        values: np.ndarray = cv2.warpAffine(region, m, (width, height), flags=cv2.INTER_LINEAR | flags,
                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         mask = cv2.warpAffine(known, m, (width, height), flags=cv2.INTER_NEAREST | flags,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)

@@ -146,7 +146,8 @@ class SubmapAccumulator:
             self._union_key, self._union = sel, (banded, heights)
         inv = pose.inverse()
         out = []
-        for pts in self._union:  # type: ignore[union-attr]
+        assert self._union is not None  # set above for this selection
+        for pts in self._union:
             r = cfg.max_range_m
             near = pts[(np.abs(pts[:, 0] - pose.x) < r) & (np.abs(pts[:, 1] - pose.y) < r)]
             local = near.copy()

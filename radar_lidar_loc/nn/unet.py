@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 import torch
 from torch import nn
+
+PaddingMode = Literal["zeros", "reflect", "replicate", "circular"]  # torch.nn.Conv2d's padding modes
 
 
 class _Block(nn.Module):
     """Two 3x3 convolutions with batch norm and ReLU."""
 
-    def __init__(self, cin: int, cout: int, padding_mode: str) -> None:
+    def __init__(self, cin: int, cout: int, padding_mode: PaddingMode) -> None:
         super().__init__()
         self.body = nn.Sequential(
             nn.Conv2d(cin, cout, 3, padding=1, padding_mode=padding_mode, bias=False),
@@ -32,7 +36,7 @@ class UNet(nn.Module):
     """
 
     def __init__(self, in_ch: int = 1, out_ch: int = 1, base: int = 16, levels: int = 3,
-                 padding_mode: str = "zeros") -> None:
+                 padding_mode: PaddingMode = "zeros") -> None:
         super().__init__()
         if levels < 1:
             raise ValueError("UNet needs at least one level")

@@ -252,7 +252,8 @@ def _lane_line(world: World, nodes: list[int]) -> np.ndarray:
     """(P, 2) right-lane line of a node sequence that never turns back: street centre lines joined,
     corners rounded, then shifted a quarter of each street's width to the right."""
     roads = world.roads
-    pts, lane = [], []
+    pts: list[np.ndarray] = []
+    lane: list[np.ndarray] = []
     for a, b in zip(nodes[:-1], nodes[1:], strict=True):
         e = next(e for e, o in roads.neighbours(a) if o == b)
         poly = roads.polylines[e] if roads.edges[e, 0] == a else roads.polylines[e][::-1]
@@ -260,6 +261,7 @@ def _lane_line(world: World, nodes: list[int]) -> np.ndarray:
         pts.append(poly)
         lane.append(np.full(len(poly), roads.widths_m[e] / 4))
     centre, lane_m = _resample(np.concatenate(pts), np.concatenate(lane))
+    assert lane_m is not None  # values were given
     # Round the corners on the centre line, then shift into the lane: shifting each street first
     # made the two lane lines cross at a right turn, a kink the heading spun round in.
     centre = _moving_average(centre, CORNER_WINDOW_PTS)
@@ -271,7 +273,8 @@ def offset_legs(legs: list[np.ndarray], offsets_m: np.ndarray, max_length_m: flo
     """Shift the points of `legs` (each (P, 2), 0.5 m spacing) left by `offsets_m` (one value per
     point of all legs in order, m) and keep the first `max_length_m` of them (at least 2 m)."""
     n_keep = int(min(sum(len(leg) for leg in legs), max(4, max_length_m / LINE_SPACING_M)))
-    out, k = [], 0
+    out: list[np.ndarray] = []
+    k = 0
     for leg in legs:
         n = min(len(leg), n_keep - k)
         if n < 4 and out:

@@ -228,7 +228,7 @@ class SampleGenerator:
             good[0] = False
             reach = good[labels].astype(np.uint8)
             del labels
-            seen = cv2.dilate(reach, np.ones((3, 3), np.uint8))
+            seen: np.ndarray = cv2.dilate(reach, np.ones((3, 3), np.uint8))
             near = cv2.distanceTransform((road == 0).astype(np.uint8), cv2.DIST_L2, 3) * res < MAP_VIEW_RANGE_M
             self._map = (band & seen & near.astype(np.uint8)).astype(np.uint8)
         return self._map

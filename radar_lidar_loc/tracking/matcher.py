@@ -282,7 +282,7 @@ def refined_peak(distances: np.ndarray, offsets: np.ndarray, cfg: MatcherConfig)
     per_rot = distances.reshape(r, -1).min(axis=1)
     k = int(np.argmin(per_rot))
     plane = distances[k]
-    i, j = np.unravel_index(int(np.argmin(plane)), plane.shape)
+    i, j = (int(n) for n in np.unravel_index(int(np.argmin(plane)), plane.shape))
     out = offsets[k, i, j].copy()
     di, dj = _parabola_vertex(plane[:, j], i), _parabola_vertex(plane[i, :], j)
     if di:

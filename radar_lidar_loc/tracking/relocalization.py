@@ -90,6 +90,7 @@ class RelocalizationGate:
             if self.pending[1].distance(track) < self.cfg.spacing_m:
                 return GateDecision(False)  # too close to the last answer to be independent evidence: wait
             carried = self._carried(track)
+            assert carried is not None  # pending, and the track moved spacing_m since
             if (carried.distance(pose) <= self.cfg.agree_m
                     and abs(wrap_angle(carried.yaw - pose.yaw)) <= math.radians(self.cfg.agree_deg)):
                 count = self.pending[2] + 1

@@ -96,7 +96,7 @@ class TrackHealth:
             self.nis.append(nis)
         if self.probation is not None:
             self.probation[1].append(confidence if confidence is not None else 0.0)
-        if accepted and not self.lost and self.probation is None:
+        if accepted and confidence is not None and not self.lost and self.probation is None:
             self.good_confidences.append(confidence)
         if self.lost and self.successes >= self.cfg.recover_after:
             self.lost, self.loss_reason = False, ""  # matches agree with the track again

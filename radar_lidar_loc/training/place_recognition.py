@@ -77,8 +77,8 @@ def mine_negatives(anchor, candidates, anchor_xy: np.ndarray, anchor_world: np.n
     import torch
 
     with torch.no_grad():
-        d = torch.cdist(anchor.reshape(-1, anchor.shape[-1]), candidates.reshape(-1, candidates.shape[-1]))
-        d = d.reshape(anchor.shape[0], 2, candidates.shape[0], 2).mean(dim=(1, 3)).cpu().numpy()
+        pairs = torch.cdist(anchor.reshape(-1, anchor.shape[-1]), candidates.reshape(-1, candidates.shape[-1]))
+        d = pairs.reshape(anchor.shape[0], 2, candidates.shape[0], 2).mean(dim=(1, 3)).cpu().numpy()
     sep = np.linalg.norm(anchor_xy[:, None, :] - cand_xy[None, :, :], axis=-1)
     valid = (anchor_world[:, None] != cand_world[None, :]) | (sep >= negative_min_m)
     if not valid.any(axis=1).all():
