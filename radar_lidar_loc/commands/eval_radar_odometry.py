@@ -23,6 +23,7 @@ import csv
 import math
 import sys
 from pathlib import Path
+from typing import Any
 
 from radar_lidar_loc.atomic_files import write_json
 from radar_lidar_loc.errors import BadInputError
@@ -85,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
     # The Localizer's own radar odometry (the motion prior of scans without wheel odometry).
     loc = Localizer(None, cfg)
     odo = loc.radar_odometry
-    pairs = []
+    assert odo is not None  # LocalizerConfig's radar odometry is enabled by default
+    pairs: list[dict[str, Any]] = []
     odo.step(stamps[0] * 1000, PolarScan.from_oxford_png(pngs[0]))
     for path, stamp, prev_stamp in zip(pngs[1:], stamps[1:], stamps[:-1], strict=True):
         increment = odo.step(stamp * 1000, PolarScan.from_oxford_png(path))
@@ -93,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
             raise BadInputError(f"scans {prev_stamp} and {stamp} are more than {odo.cfg.max_gap_s} s apart: "
                                 f"not consecutive scans")
         est = odo.last_match.pose  # the radar's motion (Oxford: base_link is the radar)
-        entry = {"from": prev_stamp, "to": stamp}
+        entry: dict[str, Any] = {"from": prev_stamp, "to": stamp}
         truth = gt.get((prev_stamp, stamp))
         if truth is not None:
             e = relative_motion(np.array(truth), est.as_array())

@@ -33,8 +33,8 @@ CONVERTERS: dict[str, str] = {
 }
 
 
-def get_converter(name: str) -> Callable[..., object]:
-    """The `convert(src, out, storage=..., overwrite=...)` function of dataset `name`."""
+def get_converter(name: str) -> Callable[..., dict]:
+    """The `convert(src, out, storage=..., overwrite=...) -> summary dict` function of dataset `name`."""
     if name not in CONVERTERS:
         raise BadInputError(f"dataset '{name}' is unknown: use one of {', '.join(CONVERTERS)}")
     module = importlib.import_module(f"radar_lidar_loc.datasets.{CONVERTERS[name]}")

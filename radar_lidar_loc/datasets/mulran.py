@@ -188,6 +188,7 @@ def convert(src: str | Path, out: str | Path, storage: str = "mcap", overwrite: 
     odom_info: dict | None = None
     sim_odom = None
     if odometry_noise is not None:
+        assert gt_local is not None and pose_csv is not None  # the ground truth was read (checked above)
         stamps, first = np.unique(gt_local[0], return_index=True)  # one pose per stamp for the steps
         if len(stamps) < 2:
             raise BadInputError(f"--odometry-noise: {pose_csv} has fewer than 2 distinct stamps")

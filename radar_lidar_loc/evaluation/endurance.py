@@ -616,7 +616,8 @@ def _run_workers(commands: list[list[str]], jobs: int, directory: Path, cfg: End
     import sys
 
     env = {**os.environ, "RLL_TORCH_THREADS": "1"}
-    waiting, running, seen = list(commands), [], {p.name for p in directory.glob("*-day*.json")}
+    waiting, seen = list(commands), {p.name for p in directory.glob("*-day*.json")}
+    running: list[tuple[subprocess.Popen[bytes], Path, list[str]]] = []  # (worker, its log, its arguments)
     try:
         while waiting or running:
             while waiting and len(running) < jobs:
@@ -626,15 +627,15 @@ def _run_workers(commands: list[list[str]], jobs: int, directory: Path, cfg: End
                     proc = subprocess.Popen([sys.executable, "-m", "radar_lidar_loc.evaluation.endurance_worker",
                                              *args, "--dir", str(directory)], stdout=fh, stderr=subprocess.STDOUT,
                                             env=env)
-                running.append((proc, log))
+                running.append((proc, log, args))
             time.sleep(2.0)
-            for proc, log in list(running):
+            for proc, log, args in list(running):
                 if proc.poll() is None:
                     continue
-                running.remove((proc, log))
+                running.remove((proc, log, args))
                 if proc.returncode != 0:
                     tail = log.read_text(errors="replace").strip().splitlines()[-1:] or ["(no output)"]
-                    raise RllError(f"endurance worker '{' '.join(proc.args[3:-2])}' exited with {proc.returncode}: "
+                    raise RllError(f"endurance worker '{' '.join(args)}' exited with {proc.returncode}: "
                                    f"{tail[0]} (log: {log}); run again to go on from the drives already done")
             new = {p.name for p in directory.glob("*-day*.json")} - seen
             if new:
@@ -643,9 +644,9 @@ def _run_workers(commands: list[list[str]], jobs: int, directory: Path, cfg: End
                 bar.n = round(result["totals"]["km_planned_done"], 3)
                 bar.refresh()
     finally:
-        for proc, _ in running:
+        for proc, _, _ in running:
             proc.terminate()
-        for proc, _ in running:
+        for proc, _, _ in running:
             proc.wait(timeout=30)
 
 

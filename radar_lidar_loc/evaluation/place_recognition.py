@@ -419,6 +419,7 @@ def _sequence(gl, session, cfg: PlaceRecognitionEvalConfig, stamps: np.ndarray, 
             answered += 1
             right += hit
         if verify_every and (n - 1) % verify_every == 0:
+            assert frame is not None  # the frames are read when verifying
             if frame.stamp_ns != stamps[i]:
                 raise BadInputError(f"query session {session.path}: radar frames changed while being read")
             velocity = velocity_around(odom_at, int(stamps[i]), VELOCITY_WINDOW_S)

@@ -183,7 +183,11 @@ class LidarWorld:
                                 "is missing: convert the session with a current `rll convert`")
         mount = float(lidar["mount_z_m"])
         normal = _ground_normal(lidar.get("ground_normal"))
-        xy_parts, h_parts, sweep_parts, sensors, stamps = [], [], [], [], []
+        xy_parts: list[np.ndarray] = []
+        h_parts: list[np.ndarray] = []
+        sweep_parts: list[np.ndarray] = []
+        sensors: list[tuple[float, float]] = []
+        stamps: list[int] = []
         frames = session.lidar_frames()
         for f in tqdm(frames, desc="lidar world", unit="sweep", disable=not progress):
             if f.gt is None:
@@ -225,7 +229,7 @@ def _build(cfg: LidarWorldConfig, xy: np.ndarray, h: np.ndarray, sweep: np.ndarr
     gc, gz = gc[order], gz[order]
     cells, start, count = np.unique(gc, return_index=True, return_counts=True)
     ok = count >= 3
-    ground = np.full(ng * ng, np.nan)
+    ground: np.ndarray = np.full(ng * ng, np.nan)
     ground[cells[ok]] = gz[start[ok] + (count[ok] * 0.1).astype(np.int64)]
     ground = ground.reshape(ng, ng)
     known = ~np.isnan(ground)
@@ -375,7 +379,7 @@ def scan_scenes(session, lworld: LidarWorld, model: RadarModelParams | None = No
     gt_t, gt_p = session.ground_truth()
     period_ns = int(1e9 / params.rotation_hz)
     dt = period_ns * 1e-9
-    out = []
+    out: list[RealScene] = []
     for frame in session.radar_frames():
         if max_scans is not None and len(out) >= max_scans:
             break
@@ -454,8 +458,10 @@ def noise_floor(scans: list[PolarScan], cfg: CompareConfig) -> dict:
     for a, b in cfg.noise_bands_m:
         i0, i1 = int(np.ceil(a / res - 0.5)), int(np.ceil(b / res - 0.5))  # bins with centres in [a, b)
         # Intensities are uint8 levels / 255: the median from their histogram (fast, exact).
-        hist = sum(np.bincount((s.intensities[:, i0:i1] * np.float32(255.0) + np.float32(0.5)).astype(np.uint8).ravel(),
-                               minlength=256) for s in scans)
+        hist = np.zeros(256, np.int64)
+        for s in scans:
+            hist += np.bincount((s.intensities[:, i0:i1] * np.float32(255.0) + np.float32(0.5)).astype(np.uint8).ravel(),
+                                minlength=256)
         cum = np.cumsum(hist)
         n = max(int(cum[-1]), 1)
         median = int(np.searchsorted(cum, (n + 1) / 2)) / 255.0
@@ -501,7 +507,7 @@ def azimuth_blur(scans: list[PolarScan], cfg: CompareConfig) -> dict:
     """Isolated strong peaks (local maxima over `peak_window`, at least `peak_min`, beyond the
     near ring, within `stats_max_range_m`): median width across azimuth (degrees) at each of
     `BLUR_DROPS` below the peak (value at the peak's range, best of +-2 bins, per azimuth row)."""
-    widths = {k: [] for k in BLUR_DROPS}
+    widths: dict[str, list[float]] = {k: [] for k in BLUR_DROPS}
     n_peaks = 0
     wa, wr = cfg.peak_window
     for s in scans:
@@ -522,7 +528,7 @@ def azimuth_blur(scans: list[PolarScan], cfg: CompareConfig) -> dict:
             line = colmax[(a + np.arange(-span, span + 1)) % a_n, c]
             for k, drop in BLUR_DROPS.items():
                 widths[k].append(_width(line, span, x[a, c] - drop) * step_deg)
-    out = {"peaks": n_peaks}
+    out: dict[str, float] = {"peaks": n_peaks}
     for k, w in widths.items():
         out[f"width_{k}_deg"] = float(np.median(w)) if w else float("nan")
     return out
@@ -598,7 +604,8 @@ def object_returns(pairs: list[ScanPair], cfg: CompareConfig) -> dict:
     `object_power`; each sample is the mean of its fine bins, the best of +-1 sample). How bright
     the same objects are at each range: the range loss and the gain, without the noise floor and
     without the returns the lidar never saw."""
-    acc = {f"{a:g}-{b:g}m": {"real": [], "rendered": []} for a, b in cfg.object_bands_m}
+    acc: dict[str, dict[str, list[np.ndarray]]] = {f"{a:g}-{b:g}m": {"real": [], "rendered": []}
+                                                   for a, b in cfg.object_bands_m}
     for p in pairs:
         g = p.scene.geometry
         a_n, s_n = g.power.shape
@@ -646,8 +653,9 @@ def height_band(pairs: list[ScanPair], lworld: LidarWorld, mcfg: MatcherConfig, 
     rasters["dynamic"] = lworld.band_raster(0.0, 0.0, dynamic=True)
     out: dict = {}
     for name, raster in rasters.items():
-        acc = {"real": {"radar_on_band": [], "band_seen": [], "bev_correlation": []},
-               "rendered": {"radar_on_band": [], "band_seen": [], "bev_correlation": []}}
+        acc: dict[str, dict[str, list[float]]] = {
+            "real": {"radar_on_band": [], "band_seen": [], "bev_correlation": []},
+            "rendered": {"radar_on_band": [], "band_seen": [], "bev_correlation": []}}
         for p in pairs:
             radar_pose = lworld.to_world(p.pose)
             win = raster_window(raster, lworld.world.resolution_m, radar_pose, w, res) * in_disc

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
@@ -27,6 +28,12 @@ HEIGHT_UNIT_M = 0.1  # z_lo / z_hi are uint8 in decimetres (max 25.5 m)
 GROUND_RES_M = 1.0
 _SHIFT = 2  # cv2 sub-pixel bits used when drawing
 _MARGIN_M = 60.0  # roads stay this far from the world's edge
+
+
+def _range(bounds: list[float]) -> tuple[float, float]:
+    """A preset's `[low, high]` range (e.g. `RoadConfig.spacing_m`) as the pair it holds."""
+    low, high = bounds
+    return low, high
 
 
 @dataclass
@@ -121,7 +128,7 @@ class _Builder:
         return world_rng(self.seed, self.p.name, purpose)
 
     # ------------------------------------------------------------------ helpers
-    def _px(self, pts_m: np.ndarray) -> np.ndarray:
+    def _px(self, pts_m: npt.ArrayLike) -> np.ndarray:
         """Metres -> cv2 fixed-point pixel coordinates (x = column, y = row)."""
         return np.round(np.asarray(pts_m) / self.res * (1 << _SHIFT)).astype(np.int32)
 
@@ -208,7 +215,7 @@ class _Builder:
         def axis() -> np.ndarray:
             v = [_MARGIN_M]
             while True:
-                nxt = v[-1] + r.uniform(*rc.spacing_m)
+                nxt = v[-1] + r.uniform(*_range(rc.spacing_m))
                 if nxt > size - _MARGIN_M:
                     break
                 v.append(nxt)
@@ -220,9 +227,9 @@ class _Builder:
         nodes = np.stack([gx.ravel(), gy.ravel()], 1) + r.uniform(-rc.jitter_m, rc.jitter_m, (nx * ny, 2))
         nodes = np.clip(nodes, _MARGIN_M * 0.5, size - _MARGIN_M * 0.5)
         idx = np.arange(nx * ny).reshape(ny, nx)
-        cand = [(idx[j, i], idx[j, i + 1]) for j in range(ny) for i in range(nx - 1)]
-        cand += [(idx[j, i], idx[j + 1, i]) for j in range(ny - 1) for i in range(nx)]
-        cand = np.array(cand)
+        pairs = [(idx[j, i], idx[j, i + 1]) for j in range(ny) for i in range(nx - 1)]
+        pairs += [(idx[j, i], idx[j + 1, i]) for j in range(ny - 1) for i in range(nx)]
+        cand = np.array(pairs)
         rd = self.p.river
         keep = np.ones(len(cand), bool)
         if self.river_centre is not None:
@@ -260,7 +267,7 @@ class _Builder:
         remap = -np.ones(len(nodes), int)
         remap[used] = np.arange(len(used))
         nodes, edges = nodes[used], remap[edges]
-        widths = r.uniform(*rc.width_m, len(edges))
+        widths = r.uniform(*_range(rc.width_m), len(edges))
         polylines = []
         for a, b in edges:
             pa, pb = nodes[a], nodes[b]
@@ -295,15 +302,15 @@ class _Builder:
         count = int(bc.per_km2 * area_km2)
         size = self.p.size_m
         cx, cy = r.uniform(0, size, count), r.uniform(0, size, count)
-        length, width = r.uniform(*bc.size_m, count), r.uniform(*bc.size_m, count)
+        length, width = r.uniform(*_range(bc.size_m), count), r.uniform(*_range(bc.size_m), count)
         yaw = r.integers(0, 2, count) * (np.pi / 2) + r.normal(0, 0.04, count)
-        height = r.uniform(*bc.height_m, count)
+        height = r.uniform(*_range(bc.height_m), count)
         label = np.zeros((self.n, self.n), np.uint8)
         # Taller buildings drawn last win where footprints overlap.
         for k in np.argsort(height):
             self._draw_poly(label, self._rect(cx[k], cy[k], length[k], width[k], yaw[k]),
                             int(np.clip(height[k] / HEIGHT_UNIT_M, 1, 255)))
-        setback = self._smooth_field(r, *bc.setback_m)
+        setback = self._smooth_field(r, *_range(bc.setback_m))
         label[dist < setback + self.res] = 0
         if self.river_centre is not None:
             river_near = cv2.resize((self.ground_z != 0).astype(np.uint8), (self.n, self.n),
@@ -341,8 +348,8 @@ class _Builder:
         pos, dirs, e = self._along_road(r, roads, count)
         normal = np.stack([-dirs[:, 1], dirs[:, 0]], 1) * r.choice([-1.0, 1.0], (count, 1))
         offset = roads.widths_m[e] / 2 + r.uniform(2.0, 10.0, count)
-        length = r.uniform(*fc.length_m, count)
-        height = r.uniform(*fc.height_m, count)
+        length = r.uniform(*_range(fc.length_m), count)
+        height = r.uniform(*_range(fc.height_m), count)
         is_wall = r.uniform(size=count) < self.p.buildings.wall_prob
         for k in range(count):
             c = pos[k] + normal[k] * offset[k]
@@ -360,7 +367,7 @@ class _Builder:
         vc = self.p.vegetation
         r = self.rng("vegetation")
         size = self.p.size_m
-        trees = []  # (x, y, canopy radius, canopy top)
+        tree_list: list[tuple[float, float, float, float]] = []  # (x, y, canopy radius, canopy top)
         for poly, w in zip(roads.polylines, roads.widths_m):
             seg = np.diff(poly, axis=0)
             seg_len = np.linalg.norm(seg, axis=1)
@@ -372,12 +379,13 @@ class _Builder:
                     i = min(np.searchsorted(s_cum, s, side="right") - 1, len(seg) - 1)
                     d = seg[i] / max(seg_len[i], 1e-9)
                     p0 = poly[i] + d * (s - s_cum[i]) + side * np.array([-d[1], d[0]]) * (w / 2 + 1.5)
-                    trees.append((p0[0], p0[1], r.uniform(*vc.canopy_radius_m), r.uniform(*vc.canopy_top_m)))
+                    tree_list.append((p0[0], p0[1], r.uniform(*_range(vc.canopy_radius_m)),
+                                      r.uniform(*_range(vc.canopy_top_m))))
         n_park = int(vc.park_trees_per_km2 * (size / 1000.0) ** 2)
         px, py = r.uniform(0, size, n_park), r.uniform(0, size, n_park)
         for x, y in zip(px, py):
-            trees.append((x, y, r.uniform(*vc.canopy_radius_m), r.uniform(*vc.canopy_top_m)))
-        trees = np.array(trees) if trees else np.zeros((0, 4))
+            tree_list.append((x, y, r.uniform(*_range(vc.canopy_radius_m)), r.uniform(*_range(vc.canopy_top_m))))
+        trees = np.array(tree_list) if tree_list else np.zeros((0, 4))
         ij = np.clip((trees[:, :2] / self.res).astype(int), 0, self.n - 1)
         ok = (dist[ij[:, 1], ij[:, 0]] > 1.0) & (self.z_hi[ij[:, 1], ij[:, 0]] == 0)
         ok &= self._river_dist(trees[:, :2]) > self.p.river.width_m / 2 + 1.0

@@ -137,6 +137,7 @@ class TopicGlobalLocalizer:
             self.reason = ("no /global_localization/pose received yet" if self.latest is None
                            else "the latest global pose was used already")
             return None
+        assert self.latest is not None  # has_new
         stamp, pose, _ = self.latest
         age = abs(stamp_ns - stamp)
         if stamp != stamp_ns and self.odom_at is not None:

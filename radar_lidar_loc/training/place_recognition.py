@@ -20,11 +20,15 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from radar_lidar_loc.atomic_files import atomic_path, save_figure
 from radar_lidar_loc.errors import BadInputError
+
+if TYPE_CHECKING:
+    from radar_lidar_loc.nn.place_recognition_net import PlaceRecognitionNet
 
 RADAR, LIDAR = 0, 1
 MODALITIES = ("radar", "lidar")
@@ -360,7 +364,7 @@ def validate(model, val: PlaceSamples) -> dict[str, float]:
 
 
 def train(cfg: TrainConfig, train_set: PlaceSamples, val_set: PlaceSamples, progress_factory=None,
-          log=print, model=None) -> tuple[object, dict]:
+          log=print, model: PlaceRecognitionNet | None = None) -> tuple[PlaceRecognitionNet, dict]:
     """Train a PlaceRecognitionNet; returns (model, history with per-epoch loss and validation recall).
 
     model: a PlaceRecognitionNet to fine-tune (its rings, sectors and range must be the samples');

@@ -137,7 +137,8 @@ class PairSet:
     def __len__(self) -> int:
         return len(self.phi)
 
-    def batch(self, idx: np.ndarray) -> tuple[torch.Tensor, ...]:
+    def batch(self, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(radar, maps, phi, g_frac, delta) of the samples `idx`: `batch_loss`'s arguments."""
         return (torch.from_numpy(self.radar[idx].astype(np.float32))[:, None],
                 torch.from_numpy(self.maps[idx].astype(np.float32))[:, None],
                 torch.from_numpy(self.phi[idx].astype(np.float32)),
