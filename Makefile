@@ -36,8 +36,11 @@ test-all: test
 soak: setup
 	$(PY) -m radar_lidar_loc.evaluation.live_faults --minutes 30 --check --out runs/soak
 
+# mypy checks the core package (radar_lidar_loc/ except the ROS adapters in ros/): settings in
+# pyproject.toml, [tool.mypy].
 lint: setup
 	$(PY) -m ruff check .
+	$(PY) -m mypy
 
 bench: setup
 	$(PY) scripts/bench.py --json runs/bench.json
@@ -51,4 +54,4 @@ demo: setup
 	$(VENV)/bin/rll demo --out runs/demo
 
 clean:
-	rm -rf build install log runs .pytest_cache .ruff_cache
+	rm -rf build install log runs .pytest_cache .ruff_cache .mypy_cache
