@@ -336,9 +336,10 @@ class Localizer:
             # Constant-velocity model: velocity from the filtered track, lightly smoothed.
             step = prev_pose.inverse() @ self.ekf.pose
             self._velocity = 0.5 * self._velocity + 0.5 * np.array([step.x, step.y, step.yaw]) / dt
+        vx, vy, wz = (float(v) for v in self._velocity)
         return TrackResult(stamp_ns, self.ekf.pose, self.published_covariance(),
                            STATUS_LOST if health.lost else STATUS_TRACKING,
-                           tuple(float(v) for v in self._velocity), match, update, relocalized, health.failures,
+                           (vx, vy, wz), match, update, relocalized, health.failures,
                            self.lost_scans, self.relocalizations, (time.perf_counter() - t0) * 1000.0,
                            health.loss_reason, health.baseline, map_missing, "" if relocalized else prior)
 
@@ -390,6 +391,7 @@ class Localizer:
             if not verdict.accepted:
                 self.gate.clear()
                 return False
+            assert verdict.pose is not None and verdict.covariance is not None  # set when accepted
             pose, cov = verdict.pose, verdict.covariance
         if self.ekf.initialized:
             decision = self.gate.admit(pose, self.ekf.pose, self.published_covariance())
@@ -464,6 +466,7 @@ class Localizer:
 
     def _match_and_update(self, scan: PolarScan) -> tuple[MatchResult | None, UpdateOutcome | None]:
         sm = self.scan_matcher
+        assert sm is not None  # called only with a scan matcher
         poses = self._search_poses()
         self.searched_poses = len(poses)
         bev = sm.bev(scan, sm.cfg.radar_px, self._velocity)
@@ -482,8 +485,8 @@ class Localizer:
         match, z, r = best
         if not self._usable(match):
             return match, None  # at the edge, too flat, or weak (a flatter posterior than this place gives)
-        base = self.health.baseline
-        if self.health.lost and not math.isnan(base) and match.confidence < self.cfg.verification.bar(base):
+        baseline = self.health.baseline
+        if self.health.lost and not math.isnan(baseline) and match.confidence < self.cfg.verification.bar(baseline):
             # While lost the covariance is wide and the gate lets look-alike matches through: only a
             # match as strong as a verified place may pull the dead-reckoned track (or end the loss).
             return match, None
