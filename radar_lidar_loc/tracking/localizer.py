@@ -98,8 +98,8 @@ class LocalizerConfig:
     # filter's) grows, so a pose the matcher no longer confirms is never published as confident.
     failure_doubt_m: float = 1.5
     failure_doubt_deg: float = 2.0
-    # A flat posterior's mean fused as a position pulled a stopped car's track 10 m along a street
-    # onto a look-alike, then claimed 0.5 m (soak under load): such a direction must carry nothing.
+    # A flat posterior's mean is only where the search sat: fused as a position it claims a place
+    # nothing measured (docs/tracking.md, "Flat directions carry nothing").
     uninformative_std_m: float = 1.5
     widen_max_steps: int = 1
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
@@ -472,9 +472,9 @@ class Localizer:
         bev = sm.bev(scan, sm.cfg.radar_px, self._velocity)
         best = sm.match_at(bev, poses[0], refine=False)
         if not self._usable(best[0]):
-            # The prediction's own search failed: a neighbouring one may hold the place. Only then:
-            # the widened cells see look-alikes 10 m along a straight street that can match better
-            # than the right place, and a best-confidence pick walked the track onto them.
+            # The prediction's own search failed: a neighbouring one may hold the place. Only then,
+            # as the widened cells also see look-alikes 10 m along a straight street that can match
+            # better than the right place does.
             for base in poses[1:]:
                 if not self.covers(base):
                     continue

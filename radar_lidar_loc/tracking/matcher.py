@@ -51,9 +51,8 @@ class MatcherConfig:
     peak_offset: report the best candidate refined between grid points (a parabola through the
       per-rotation minimum distances, then through the distances around the best shift of that
       rotation) instead of the softmax mean; the covariance becomes the softmax's second moment
-      about that offset. Inference only (training scores the softmax). On the 1 km evaluation
-      drives it cut the learned matcher's RMSE from 0.241 m / 0.355 deg to 0.199 / 0.329 (urban)
-      and the handcrafted one's from 0.270 / 0.338 to 0.152 / 0.330 (docs/tracking.md).
+      about that offset. Inference only (training scores the softmax). It tracks closer than the
+      mean, whose pull towards the search centre biases every match (docs/results.md).
     """
 
     resolution_m: float = 0.5

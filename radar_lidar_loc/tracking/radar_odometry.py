@@ -43,7 +43,7 @@ class RadarOdometryConfig:
     """When and how the radar's own scan-to-scan motion is the filter's prediction.
 
     enabled: used for every scan that comes without wheel odometry (False: the constant-velocity
-      model, as before 2026-12-17).
+      model).
     min_confidence: a pair matched below this confidence (or at the search edge) gives no
       increment; the constant-velocity model predicts that scan.
     max_gap_s: scans further apart than this are not paired (they share too little; a dropped
