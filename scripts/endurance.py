@@ -15,7 +15,8 @@ import sys
 from pathlib import Path
 
 from radar_lidar_loc.errors import RllError
-from radar_lidar_loc.evaluation.endurance import DEFAULT_CACHE, EnduranceConfig, format_table, run_endurance
+from radar_lidar_loc.evaluation.endurance import DEFAULT_CACHE, EnduranceConfig, run_endurance
+from radar_lidar_loc.evaluation.endurance_scoring import format_table
 from radar_lidar_loc.sim.presets import PRESETS
 
 

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from radar_lidar_loc.errors import BadInputError
-from radar_lidar_loc.evaluation.endurance import NO_POSE, DriveFrames, EnduranceConfig, plan_drives, score_drive
+from radar_lidar_loc.evaluation.endurance import EnduranceConfig, plan_drives
+from radar_lidar_loc.evaluation.endurance_scoring import NO_POSE, DriveFrames, score_drive
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -145,12 +146,12 @@ def test_short_run_end_to_end(tmp_path, capsys):
     assert t["unrecovered_losses"] == 0 and t["confident_wrong_poses"] == 0 and t["rmse_translation_m"] < 1.0
 
     # The map is reused from the cache.
-    from radar_lidar_loc.evaluation.endurance import _world, build_town_map, map_tour
+    from radar_lidar_loc.evaluation.endurance_world import build_town_map, map_tour, town
     from radar_lidar_loc.sim.samples import SampleGenerator
 
     cfg = EnduranceConfig(km=0.25, worlds=["urban"], world_size_m=300.0, map_max_km=0.3, cache_dir=str(cache),
                           progress=False)
-    world = _world("urban", cfg)
+    world = town("urban", cfg)
     map_dir, account = build_town_map(SampleGenerator(world.preset, cfg.seed, world=world), map_tour(world, cfg), cfg)
     assert account["cached"] and str(map_dir) == m["map_dir"]
 
