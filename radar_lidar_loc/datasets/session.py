@@ -19,6 +19,10 @@ message compression (which `ros2 bag` supports for sqlite3 only).
 
 The reader streams: it never holds more than one message per yielded frame, plus the small
 pose/odometry arrays and, once `session[i]` is used, the list of radar message timestamps.
+
+One module, over 400 lines: the writer and the reader of one format share its topic table, typestore
+and (de)serialisation of session.yaml; split, a change to the format would have to be made in two
+places.
 """
 
 from __future__ import annotations

@@ -24,6 +24,9 @@ checked by the tracking matcher with the scan de-skewed by the odometry's veloci
 localized as the node does by default, the embedding's top candidates checked by the tracker's
 verifier, only a verified place an answer (JSON `verification`, row R2L+v); refusals count as
 misses, the share answered and the answers' precision are reported beside.
+
+One module, over 400 lines: the pipeline, its result (contract-3 JSON) and the per-method query
+helpers it alone uses.
 """
 
 from __future__ import annotations

@@ -7,6 +7,9 @@ Frames: `window()` takes the pose of any frame (usually `base_link` or `radar`) 
 frame and returns the map in that frame's BEV convention (docs/internal-api.md: row 0 = forward,
 column 0 = left, centre pixel at the pose). `occupancy_grid_window()` and `full_map()` return
 axis-aligned grids in the nav_msgs/OccupancyGrid convention (see `GridWindow`).
+
+One module, over 400 lines: the public `MapStore` (contract 5) with its tile cache, windows, grids
+and keyframe access, which share the validated metadata and the LRU cache.
 """
 
 from __future__ import annotations

@@ -38,6 +38,10 @@ localizer (`global_localizer_service`) for a new pose.
 Time: a header stamp that goes backwards by less than `time_jump_threshold_s` is an out-of-order
 message and is rejected; a larger backward jump (a looping bag, a restarted player) resets the
 localizer cleanly (it waits for a new initial pose). Honours `use_sim_time` (rclpy's parameter).
+
+One module, over 400 lines: one node whose callbacks share its state; everything that is not ROS
+lives in the core (`tracking.inputs`, `tracking.map_requests`, the `Localizer`), the long docstring
+is the node's interface.
 """
 
 from __future__ import annotations

@@ -2,6 +2,10 @@
 
 Frames: trajectories are `base_link` in `map`; odometry is `base_link` in `odom` (which starts
 at the first true pose). Times are seconds from the start of the drive.
+
+One module, over 400 lines: routes, the bicycle-model path and its timing build on each other in one
+chain (route -> lane line -> feasible path -> trajectory -> odometry); each step is a small
+function.
 """
 
 from __future__ import annotations

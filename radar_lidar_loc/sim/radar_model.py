@@ -26,6 +26,9 @@ Physically motivated, stage by stage (all in the `radar` frame's own azimuth/ran
 Parameters marked "calibrated" are fitted by `scripts/calibrate_radar.py`: this model rendered on
 the real Oxford sample's lidar at its real radar poses, against its real radar scans
 (`sim.realism`, docs/sim-vs-real.md); they are stored in `sim/presets/radar_model.yaml`.
+
+One module, over 400 lines: the radar model's parameters, geometry (stages 1-3) and renderer (stage
+4) are calibrated together (`radar_model_fingerprint` keys caches on all of them).
 """
 
 from __future__ import annotations

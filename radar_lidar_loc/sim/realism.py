@@ -54,6 +54,9 @@ Statistics (each for the real and the rendered scans, same code):
 - `bev_correlation`: Pearson correlation of the rendered and the real tracking BEV
   (`tracking.bev.radar_bev`, the matcher's resolution and disc), per scan and mean: the headline.
 - `gaps`: the headline distances of all that, as compared against the reference in the tests.
+
+One module, over 400 lines: the scene from lidar, the rendering and the statistics of one
+comparison, read together (the statistics are small functions over the same scan pairs).
 """
 
 from __future__ import annotations

@@ -7,6 +7,9 @@ Each object cell stores one vertical interval above the local ground, `[z_lo, z_
 `HEIGHT_UNIT_M`; `z_hi == 0` means empty), and a material: a canopy has `z_lo` > 0 so lidar
 and radar beams pass under it. Ground height and ground material live on a coarser 1 m grid.
 Cars are not in the rasters: they are boxes per drive day (`sim.cars`).
+
+One module, over 400 lines: the road graph, the world and its seeded builder; the builder's stages
+share the rasters they paint.
 """
 
 from __future__ import annotations

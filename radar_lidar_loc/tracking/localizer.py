@@ -24,6 +24,9 @@ Per scan (`process`):
    verified (`verification`) and admitted by the gate (`relocalization`) re-initialises the filter
    at the matched pose, followed by probation.
 The published covariance is the filter's plus `failure_doubt_*` per failed match in a row.
+
+Over 400 lines with its configuration's documentation: the per-scan sequence itself is `process` and
+its helpers; each part it calls lives in its own module (above).
 """
 
 from __future__ import annotations

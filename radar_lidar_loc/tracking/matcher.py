@@ -19,6 +19,9 @@ over the radar's disc w, the two correlations computed by FFT (the map-side spec
 scan crop, the map embedding once per window). Distances (mean per disc pixel) become a softmax
 over all candidates; its moments give the offset mean and its full 3x3 covariance, its per-axis
 marginals the classes the training loss scores. Everything is torch and differentiable.
+
+One module, over 400 lines: the candidate search, its posterior and peak, and the two embedders are
+the matcher's one computation (training scores the same functions).
 """
 
 from __future__ import annotations

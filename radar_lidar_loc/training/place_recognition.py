@@ -11,6 +11,9 @@ positive, negative) in {radar, lidar}^3, ``max(0, m + |a_F - p_F| - |a_F - n_F|)
 the 8 choices and the batch. Each place's negative is mined in the batch: the hardest (closest in
 descriptor space) of the other places' images that lie beyond `negative_min_m` (5 m) or in another
 world, the place's own hard negative included.
+
+One module, over 400 lines: samples, loss, batches, validation and the loop of one trainer, used
+only together (`rll train place-recognition`).
 """
 
 from __future__ import annotations
