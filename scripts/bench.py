@@ -21,9 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from radar_lidar_loc.atomic_files import write_json
+from radar_lidar_loc.sample_data import OXFORD_SAMPLE
 
 REPO = Path(__file__).resolve().parents[1]
-OXFORD = REPO.parent / "shared" / "data" / "oxford-radar-sample" / "radar"
+OXFORD = OXFORD_SAMPLE / "radar"
 BENCHES: list[tuple[str, Callable[[], dict]]] = []
 
 

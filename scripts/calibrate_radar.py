@@ -35,12 +35,13 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from radar_lidar_loc.radar import PolarScan  # noqa: E402
+from radar_lidar_loc.sample_data import OXFORD_SAMPLE  # noqa: E402
 from radar_lidar_loc.sim import realism  # noqa: E402
 from radar_lidar_loc.sim.radar_model import MODEL_FILE, RadarRenderer, load_radar_model  # noqa: E402
 from radar_lidar_loc.sim.realism import scan_stats  # noqa: E402  (the calibration's statistics)
 from radar_lidar_loc.sim.samples import SampleGenerator  # noqa: E402
 
-DEFAULT_DATA = REPO.parent / "shared" / "data" / "oxford-radar-sample"
+DEFAULT_DATA = OXFORD_SAMPLE
 FITTED = ("gain_db", "noise_db", "noise_near_db", "noise_decay_m", "span_db", "range_exponent", "near_fade_m",
           "beam_azimuth_fwhm_deg", "skirt_db", "skirt_length_m", "fill_in_level", "penetration_m", "ghost_mirror_db")
 # Of FITTED, these act in stages 1-3 too (the geometry is recomputed when they change).

@@ -27,6 +27,7 @@ sys.path.insert(0, str(REPO))
 
 from radar_lidar_loc.errors import BadInputError  # noqa: E402
 from radar_lidar_loc.radar import PolarScan  # noqa: E402
+from radar_lidar_loc.sample_data import OXFORD_SAMPLE  # noqa: E402
 from radar_lidar_loc.sim import realism  # noqa: E402
 from radar_lidar_loc.sim.radar_model import MODEL_FILE, load_radar_model  # noqa: E402
 from radar_lidar_loc.sim.samples import raster_window  # noqa: E402
@@ -34,7 +35,7 @@ from radar_lidar_loc.tracking.bev import radar_bev  # noqa: E402
 from radar_lidar_loc.tracking.map_agreement import strong_returns  # noqa: E402
 from radar_lidar_loc.tracking.matcher import MatcherConfig  # noqa: E402
 
-DEFAULT_DATA = REPO.parent / "shared" / "data" / "oxford-radar-sample"
+DEFAULT_DATA = OXFORD_SAMPLE
 DISPLAY_FULL = 0.45  # display gain: this intensity -> white (the real sensor saturates at 0.53)
 
 

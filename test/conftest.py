@@ -10,8 +10,18 @@ from pathlib import Path
 
 import pytest
 
+from radar_lidar_loc.sample_data import OXFORD_SAMPLE
+
 REPO = Path(__file__).resolve().parents[1]
-OXFORD_DIR = REPO.parent / "shared" / "data" / "oxford-radar-sample"
+OXFORD_DIR = OXFORD_SAMPLE  # the real data's one definition (radar_lidar_loc.sample_data)
+
+
+def require_oxford(*parts: str) -> Path:
+    """`OXFORD_DIR / parts`, or the test fails (missing real data is a failure, never a skip)."""
+    path = OXFORD_DIR.joinpath(*parts)
+    if not path.exists():
+        pytest.fail(f"real Oxford sample missing at {path}: the tests read it from ../shared/data (or RLL_OXFORD_SAMPLE)")
+    return path
 TOOLS = Path(__file__).resolve().parent / "tools"
 
 

@@ -6,15 +6,15 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
+from conftest import OXFORD_DIR, require_oxford
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "oxford-radar-sample"
+DATA = OXFORD_DIR
 sys.path.insert(0, str(REPO / "scripts"))
 
 
-@pytest.mark.skipif(not (DATA / "radar").is_dir(), reason="real Oxford sample not present")
 def test_simulated_urban_scans_match_real_statistics():
+    require_oxford("radar")
     import calibrate_radar as cal
 
     from radar_lidar_loc.sim.samples import SampleGenerator

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import pytest
 import yaml
+from conftest import OXFORD_DIR
 
 from radar_lidar_loc.cli import main as rll
 from radar_lidar_loc.datasets import (
@@ -34,7 +35,7 @@ from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.mapping import MapStore
 from radar_lidar_loc.radar import PolarScan
 
-SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "data" / "oxford-radar-sample"
+SAMPLE = OXFORD_DIR
 
 
 def sample_pngs() -> list[Path]:

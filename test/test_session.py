@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import require_oxford
 
 from radar_lidar_loc.datasets import (
     TOPIC_GT,
@@ -23,15 +24,12 @@ from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2, quaternion_to_yaw
 from radar_lidar_loc.radar import PolarScan, RadarParams
 
-SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "data" / "oxford-radar-sample"
 SPEED = 9.0  # m/s of the synthetic drive
 YAW_RATE = 0.05  # rad/s
 
 
 def real_scans() -> list[PolarScan]:
-    pngs = sorted((SAMPLE / "radar").glob("*.png"))
-    if not pngs:
-        pytest.skip(f"real Oxford radar sample not found under {SAMPLE}")
+    pngs = sorted(require_oxford("radar").glob("*.png"))
     return [PolarScan.from_oxford_png(p) for p in pngs]
 
 

@@ -10,18 +10,16 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import OXFORD_DIR
 
 from radar_lidar_loc.radar import RadarParams
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "oxford-radar-sample"
+DATA = OXFORD_DIR
 
-pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(not (DATA / "velodyne_left").is_dir() or not (DATA / "radar").is_dir(),
-                                 reason="real Oxford radar + lidar sample not present")]
+pytestmark = [pytest.mark.slow]
 
 # What the recalibrated model reaches (docs/sim-vs-real.md, "after"), with margins: the check fails
 # when the calibrated model drifts back towards the old one (whose numbers are in the comments).

@@ -25,8 +25,9 @@ from pathlib import Path
 
 from radar_lidar_loc.atomic_files import write_json
 from radar_lidar_loc.errors import RllError
+from radar_lidar_loc.sample_data import OXFORD_SAMPLE
 
-SAMPLE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "oxford-radar-sample"
+SAMPLE = OXFORD_SAMPLE
 # The wheel-like odometry: 5 % scale error, 0.29 deg yaw bias per scan, 2 cm noise.
 ODOMETRY = {"none": None,
             "wheel-like": "scale=1.05,yaw_bias_deg=0.29,sigma_m=0.02,seed=0",

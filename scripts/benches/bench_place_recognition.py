@@ -7,7 +7,6 @@ from __future__ import annotations
 def register(bench, timeit) -> None:
     @bench("place_recognition")
     def bench_place_recognition() -> dict:
-        from pathlib import Path
 
         import numpy as np
         import torch
@@ -15,8 +14,9 @@ def register(bench, timeit) -> None:
         from radar_lidar_loc.place_recognition.index import benchmark_search
         from radar_lidar_loc.place_recognition.localizer import EmbeddingModel
         from radar_lidar_loc.radar import PolarScan
+        from radar_lidar_loc.sample_data import OXFORD_SAMPLE
 
-        oxford = Path(__file__).resolve().parents[3] / "shared" / "data" / "oxford-radar-sample" / "radar"
+        oxford = OXFORD_SAMPLE / "radar"
         scan = PolarScan.from_oxford_png(sorted(oxford.glob("*.png"))[0])
         model = EmbeddingModel()
         img = scan.to_ring_sector()

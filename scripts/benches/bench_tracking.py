@@ -15,7 +15,6 @@ import numpy as np
 def register(bench, timeit) -> None:
     @bench("tracking")
     def bench_tracking() -> dict:
-        from pathlib import Path
 
         from radar_lidar_loc.geometry import Pose2
         from radar_lidar_loc.nn.weights import set_threads
@@ -27,7 +26,9 @@ def register(bench, timeit) -> None:
         from radar_lidar_loc.tracking.scan_matching import make_embedder
 
         set_threads()
-        oxford = Path(__file__).resolve().parents[3] / "shared" / "data" / "oxford-radar-sample" / "radar"
+        from radar_lidar_loc.sample_data import OXFORD_SAMPLE
+
+        oxford = OXFORD_SAMPLE / "radar"
         scans = [PolarScan.from_oxford_png(p) for p in sorted(oxford.glob("*.png"))[:4]]
         cfg = LocalizerConfig()
         out = {}
