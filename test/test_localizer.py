@@ -382,6 +382,15 @@ def test_a_match_flat_along_a_street_informs_only_across_it():
             assert std_across < 0.5 and abs(res.pose.y - truth.y) < 0.3, (std_across, res.pose)
         else:  # every match taken as it is: the flat direction is claimed as known within 8 scans
             assert std_along < 1.5, std_along
+    # Walls alone: the peak along the street lands anywhere, the search edge included; an edge
+    # along the flat direction is no failure (the track is not declared lost), across it still is.
+    w[598:602, 585:588] = 0.0
+    loc = make_localizer(w)
+    loc.set_initial_pose(truth, np.diag([16.0, 1.0, math.radians(1.0) ** 2]))
+    for i in range(6):
+        res = loc.process(i * 250_000_000, radar_scan(w, truth @ E, i * 250_000, rng), truth)
+        assert res.status == "tracking" and res.update is not None and res.update.accepted, res.loss_reason
+    assert math.sqrt(res.covariance[0, 0]) > 3.9 and math.sqrt(res.covariance[1, 1]) < 0.5
     r = np.array([[9.0, 0.0, 0.01], [0.0, 0.04, 0.0], [0.01, 0.0, 1e-4]])
     flat = informative_part(r, 1.5)
     assert flat[0, 0] == pytest.approx(UNINFORMATIVE_VAR_M2) and flat[0, 2] == pytest.approx(0.0)

@@ -79,7 +79,7 @@ class LocalizerConfig:
     failure_doubt_m, failure_doubt_deg: per failed match in a row, the published covariance gets
       this standard deviation's square added on x, y (m) and yaw (deg) on top of the filter's.
     uninformative_std_m: a match whose position standard deviation along some direction exceeds
-      this (m) says nothing along it (a straight street with nothing across it: its posterior is flat
+      this (m; a posterior flat over the +-6 m search has 3.5 m) says nothing along it (a straight street with nothing across it: its posterior is flat
       along the street, and its mean there is merely where the search sat); the filter takes only
       the match's other directions (that direction's variance is set to `UNINFORMATIVE_VAR_M2`).
       0 = take every match as it is.
@@ -103,7 +103,7 @@ class LocalizerConfig:
     failure_doubt_deg: float = 2.0
     # A flat posterior's mean is only where the search sat: fused as a position it claims a place
     # nothing measured (docs/tracking.md, "Flat directions carry nothing").
-    uninformative_std_m: float = 1.5
+    uninformative_std_m: float = 2.5
     widen_max_steps: int = 1
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
@@ -464,8 +464,22 @@ class Localizer:
 
     def _usable(self, match: MatchResult) -> bool:
         """Off the search edge, at `min_confidence` and not weak: a match the filter may take."""
-        return not match.at_edge and match.confidence >= self.cfg.min_confidence and not self.health.is_weak(
+        return not self._at_edge(match) and match.confidence >= self.cfg.min_confidence and not self.health.is_weak(
             match.confidence)
+
+    def _at_edge(self, match: MatchResult) -> bool:
+        """At the search edge in yaw or along a position direction the match informs: a flat
+        direction's peak may sit anywhere along it (a car stopped on a straight street), and that
+        direction is not taken anyway (`informative_part`)."""
+        if not match.at_edge:
+            return False
+        c = self.cfg.matcher
+        if abs(math.degrees(float(match.offset[2]))) > 0.9 * c.search_deg or self.cfg.uninformative_std_m <= 0:
+            return True
+        w, v = np.linalg.eigh(np.asarray(match.covariance, dtype=np.float64)[:2, :2])  # predicted radar frame
+        along = v.T @ np.asarray(match.offset[:2], dtype=np.float64)
+        informative = w <= self.cfg.uninformative_std_m ** 2
+        return bool(np.any(np.abs(along[informative]) > 0.9 * c.search_m))
 
     def _match_and_update(self, scan: PolarScan) -> tuple[MatchResult | None, UpdateOutcome | None]:
         sm = self.scan_matcher
@@ -482,8 +496,8 @@ class Localizer:
                 if not self.covers(base):
                     continue
                 cand = sm.match_at(bev, base, refine=False)
-                if (best[0].at_edge and not cand[0].at_edge) or (
-                        cand[0].at_edge == best[0].at_edge and cand[0].confidence > best[0].confidence):
+                best_edge, cand_edge = self._at_edge(best[0]), self._at_edge(cand[0])
+                if (best_edge and not cand_edge) or (cand_edge == best_edge and cand[0].confidence > best[0].confidence):
                     best = cand
         match, z, r = best
         if not self._usable(match):
