@@ -10,7 +10,7 @@ export RLL_TORCH_THREADS ?= 2
 # Radar scans are 1.5 MB messages: shared memory large enough for them (see the file).
 export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_large_messages.xml
 
-.PHONY: setup test test-all lint bench endurance soak demo clean
+.PHONY: setup test test-heavy test-all lint bench endurance soak demo clean
 
 setup: $(STAMP)
 
@@ -21,23 +21,26 @@ $(STAMP): requirements-dev.txt setup.py pyproject.toml
 	$(PY) -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
+# The fast tier: unit tests and the essential multi-process tests (about 5 minutes on the quiet
+# 2-core machine).
 test: setup
 	$(PY) -m ruff check .
-	$(PY) -m pytest -q --durations=25 test -m "not live_load"
+	$(PY) -m pytest -q --durations=15 test -m "not heavy and not live_load"
 
-# The slow checks beside the test suite: the soak (30 minutes of the demo drive looped through
-# the live nodes; README, "Reliability").
-# The live fault runs whose timing depends on the machine's load (kidnap recovery within 40 scans,
-# two CPU hogs beside the nodes: they passed 1-2 of 3 clean-clone CI runs), then the soak.
-test-all: test
+# The slow tier: training runs, the demo, long evaluations, endurance on a small town (CI runs it
+# after `make test`).
+test-heavy: setup
+	$(PY) -m pytest -q --durations=15 test -m "heavy"
+
+# Everything: both tiers, then the live fault runs whose timing depends on the machine's load
+# (kidnap recovery within 40 scans, two CPU hogs beside the nodes), then the 30 minute soak.
+test-all: test test-heavy
 	$(PY) -m pytest -q test -m live_load
 	$(MAKE) soak
 
 soak: setup
 	$(PY) -m radar_lidar_loc.evaluation.live_faults --minutes 30 --check --out runs/soak
 
-# mypy checks the core package (radar_lidar_loc/ except the ROS adapters in ros/): settings in
-# pyproject.toml, [tool.mypy].
 lint: setup
 	$(PY) -m ruff check .
 	$(PY) -m mypy

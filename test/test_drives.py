@@ -84,7 +84,7 @@ def _heading_error_deg(traj) -> np.ndarray:
     return np.degrees(np.abs(err[moving]))
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_drives_stay_within_a_cars_limits(drives):
     assert len(drives) >= len(PRESETS) * len(WORLD_SEEDS) * ROUTES_PER_WORLD * 2
     reversing = 0
@@ -106,7 +106,7 @@ def test_drives_stay_within_a_cars_limits(drives):
     assert reversing > 0  # the dead ends' three-point turns were checked too
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_odometry_agrees_with_ground_truth(drives):
     """Relative motion over 1 s: wheel odometry against the truth, within the odometry's noise model
     (the old drives' on-the-spot turns, at up to 77 rad/s, put it 1-8 deg off)."""
@@ -159,7 +159,7 @@ def test_turnaround_between_two_legs(lateral_m):
     assert ((v < -0.1).any()) == (lateral_m < 2 * MIN_TURN_RADIUS_M)
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_dead_end_turnaround_stays_in_the_street(worlds, drives):
     """The three-point turns at the end of the dead ends keep base_link on the street: within half
     its width, less 0.5 m, of its centre line or of the end of the street."""

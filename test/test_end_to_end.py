@@ -16,7 +16,7 @@ from conftest import default_sigint
 from radar_lidar_loc.evaluation.tum import read_tum
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_demo_path_on_a_short_drive(tmp_path, ros_env):
     out, cache = tmp_path / "runs", tmp_path / "cache"
     proc = subprocess.run([sys.executable, "-m", "radar_lidar_loc.cli", "demo", "--out", str(out), "--cache-dir",

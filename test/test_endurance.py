@@ -106,7 +106,7 @@ def test_covering_route_drives_every_street_and_loops():
     assert np.hypot(*np.diff(line, axis=0).T).sum() >= 5000.0 * 0.95  # corners are rounded off
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_short_run_end_to_end(tmp_path, capsys):
     """0.25 km on a small town (300 m, a ~0.5 km map drive), through the script's CLI."""
     spec = importlib.util.spec_from_file_location("endurance_script", REPO / "scripts" / "endurance.py")
@@ -156,7 +156,7 @@ def test_short_run_end_to_end(tmp_path, capsys):
     assert account["cached"] and str(map_dir) == m["map_dir"]
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_two_workers_then_a_stopped_run_goes_on_where_it_stopped(tmp_path, capsys):
     """Two worker processes share two drives; a run started again redoes only the missing drive
     (a stale claim left by a stopped worker does not block it); another configuration is refused."""

@@ -11,7 +11,7 @@ from conftest import run_rll
 from radar_lidar_loc.tracking.localizer import LocalizerConfig
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_eval_place_recognition_on_short_simulated_drive(tmp_path):
     sim = tmp_path / "sim"
     p = run_rll("simulate", "--world", "campus", "--seed", "1004", "--length-m", "120", "--out", str(sim))

@@ -8,7 +8,7 @@ import pytest
 from conftest import run_rll
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_eval_tracking_on_short_simulated_drive(tmp_path):
     sim = tmp_path / "sim"
     p = run_rll("simulate", "--world", "campus", "--seed", "1003", "--length-m", "80", "--out", str(sim))

@@ -7,6 +7,7 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.heavy  # training runs: the slow tier (make test-all, CI)
 
 @pytest.fixture(scope="module")
 def sample_cache(tmp_path_factory):

@@ -28,7 +28,7 @@ def real_map(tmp_path_factory):
     return root / "session", root / "map"
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_whole_method_on_the_real_sample_in_three_odometry_settings(tmp_path):
     r = run_real_oxford(OXFORD_DIR, tmp_path / "work")
     print(json.dumps(r["runs"], indent=1))

@@ -26,6 +26,9 @@ class _Store(WorldMap):
         return self._kf
 
 
+
+pytestmark = pytest.mark.heavy  # training runs: the slow tier (make test-all, CI)
+
 def test_built_map_sampler_draws_places_on_the_drive_and_windows_from_the_store():
     poses = np.array([[100.0 + 2 * k, 150.0, 0.1] for k in range(40)])
     store = _Store(make_world(3), poses)

@@ -79,10 +79,11 @@ class LocalizerConfig:
     failure_doubt_m, failure_doubt_deg: per failed match in a row, the published covariance gets
       this standard deviation's square added on x, y (m) and yaw (deg) on top of the filter's.
     uninformative_std_m: a match whose position standard deviation along some direction exceeds
-      this (m; a posterior flat over the +-6 m search has 3.5 m) says nothing along it (a straight street with nothing across it: its posterior is flat
-      along the street, and its mean there is merely where the search sat); the filter takes only
-      the match's other directions (that direction's variance is set to `UNINFORMATIVE_VAR_M2`).
-      0 = take every match as it is.
+      this (m; a posterior flat over the +-6 m search has 3.5 m) says nothing along it (a straight
+      street with nothing across it: its posterior is flat along the street, and its mean there is
+      merely where the search sat); the filter takes only the match's other directions (that
+      direction's variance is set to `UNINFORMATIVE_VAR_M2`), and a peak at the search edge along
+      it is no failed match. 0 = take every match as it is.
     widen_max_steps: while 3 sigma of the filter's position (yaw) exceeds the matcher's search, the
       scan is also matched from predictions 1.6 search ranges apart, up to this many per side and
       axis (1: a 3 x 3 grid, and +-1.6 x the yaw search); 0 = never.
