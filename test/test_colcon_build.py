@@ -17,8 +17,9 @@ def test_colcon_build_and_ros2_run_lookup(tmp_path, ros_env, processes):
     ws = tmp_path / "ws"
     shutil.copytree(REPO, ws / "src" / "radar_lidar_loc", ignore=IGNORE)
     colcon = Path(sys.executable).parent / "colcon"
-    build = subprocess.run([str(colcon), "build", "--base-paths", "src"], cwd=ws, capture_output=True, text=True,
-                           timeout=300, env=ros_env)
+    # The README's workspace command, as written.
+    build = subprocess.run([str(colcon), "build", "--packages-select", "radar_lidar_loc"], cwd=ws,
+                           capture_output=True, text=True, timeout=300, env=ros_env)
     assert build.returncode == 0, build.stdout + build.stderr
     prefix_dir = ws / "install" / "radar_lidar_loc"
     env = dict(ros_env)
