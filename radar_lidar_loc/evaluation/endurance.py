@@ -36,14 +36,13 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from radar_lidar_loc.atomic_files import write_json
+from radar_lidar_loc.atomic_files import json_safe, write_json
 from radar_lidar_loc.errors import BadInputError, RllError
 from radar_lidar_loc.evaluation.endurance_scoring import (
     DriveFrames,
     drive_totals,
     frames_from_json,
     frames_to_json,
-    plain_json,
     run_totals,
     score_drive,
 )
@@ -159,7 +158,7 @@ def drive_tasks(cfg: EnduranceConfig) -> list[DriveTask]:
 def config_key(cfg: EnduranceConfig) -> str:
     """Hash of what decides a drive's outcome: everything in `cfg` but the total length (a longer
     run repeats a shorter one's drives, then adds more), the cache folder and the progress bars."""
-    plain = {k: v for k, v in plain_json(asdict(cfg)).items() if k not in ("km", "cache_dir", "progress")}
+    plain = {k: v for k, v in json_safe(asdict(cfg)).items() if k not in ("km", "cache_dir", "progress")}
     return hashlib.sha256(json.dumps(plain, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -287,7 +286,7 @@ def _open_records(directory: Path, cfg: EnduranceConfig) -> None:
     if meta is not None and meta.get("config_key") != key:
         raise BadInputError(f"{directory} holds the drives of a run with another configuration: delete it, or "
                             f"pass another --out to keep both")
-    _write_record(meta_file, {"config_key": key, "config": plain_json(asdict(cfg))})
+    _write_record(meta_file, {"config_key": key, "config": json_safe(asdict(cfg))})
     for claim in directory.glob("*.claim"):
         claim.unlink()
 
@@ -365,7 +364,7 @@ def _aggregate(cfg: EnduranceConfig, directory: Path, tasks: list[DriveTask], ru
                     "torch_threads": "1" if run["jobs"] > 1 else os.environ.get("RLL_TORCH_THREADS", "1"),
                     "load_average_at_start": [round(x, 2) for x in run["load"]],
                     "load_average_now": [round(x, 2) for x in os.getloadavg()]},
-        "config": plain_json(asdict(cfg)), "config_key": config_key(cfg), "records": str(directory),
+        "config": json_safe(asdict(cfg)), "config_key": config_key(cfg), "records": str(directory),
         "drives_from_earlier_runs": sum(r["finished_utc"] < run["started_utc"] for r in records),
         "commits": sorted({r["commit"] for r in records}),
         "maps": maps, "drives": [r["account"] for r in records],

@@ -229,14 +229,6 @@ def run_totals(drives: list[dict], maps: list[dict], frames: list[DriveFrames]) 
     }
 
 
-def plain_json(v):
-    if isinstance(v, dict):
-        return {k: plain_json(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [plain_json(x) for x in v]
-    return v
-
-
 def format_table(result: dict) -> str:
     """The per-segment table and the totals of a `run_endurance` result, as plain text."""
     def f(v, fmt: str) -> str:

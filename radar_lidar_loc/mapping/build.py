@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from radar_lidar_loc.atomic_files import replace_directory
+from radar_lidar_loc.atomic_files import json_safe, replace_directory
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.lidar import HeightBand
@@ -324,7 +324,7 @@ def build_map_from_frames(frames: Iterable[LidarSweep | RadarImage], out_dir: st
         report.bytes_on_disk = sum(p.stat().st_size for p in tmp.rglob("*") if p.is_file())
         rep = {k: v for k, v in asdict(report).items()}
         rep["scans_per_s"] = report.scans_per_s
-        rep["config"] = _plain(asdict(config))
+        rep["config"] = json_safe(asdict(config))
         (tmp / "build_report.yaml").write_text(yaml.safe_dump(rep, sort_keys=False))
         replace_directory(tmp, out_dir)
     except BaseException:
@@ -333,9 +333,3 @@ def build_map_from_frames(frames: Iterable[LidarSweep | RadarImage], out_dir: st
     return report
 
 
-def _plain(v):
-    if isinstance(v, dict):
-        return {k: _plain(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    return v
