@@ -21,7 +21,7 @@ $(STAMP): requirements-dev.txt setup.py pyproject.toml
 	$(PY) -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
-# The fast tier: unit tests and the essential multi-process tests (about 5 minutes on the quiet
+# The fast tier: unit tests and the essential multi-process tests (6 min 41 s on the quiet
 # 2-core machine).
 test: setup
 	$(PY) -m ruff check .
