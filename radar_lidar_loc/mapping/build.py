@@ -208,8 +208,6 @@ def _check_output(out_dir: Path, force: bool) -> None:
         raise BadInputError(f"output {out_dir} already exists: pass --force to replace it")
     if out_dir.exists() and not (out_dir / "map.yaml").is_file() and any(out_dir.iterdir()):
         raise BadInputError(f"output {out_dir} exists and is not a map store: refusing to replace it")
-    if not out_dir.parent.exists():
-        raise BadInputError(f"output's parent directory {out_dir.parent} does not exist")
 
 
 def build_map_from_frames(frames: Iterable[LidarSweep | RadarImage], out_dir: str | Path, base_to_lidar: Pose2,
@@ -247,6 +245,8 @@ def build_map_from_frames(frames: Iterable[LidarSweep | RadarImage], out_dir: st
         images = (RadarImage(int(f.stamp_ns), f.scan.to_ring_sector(sub.rings, sub.sectors, sub.max_range_m))
                   for f in radar_frames)
         frames = heapq.merge(frames, images, key=lambda f: int(f.stamp_ns))
+    # As `rll convert` and every file writer do: `--out maps/x` in a fresh folder just works.
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_dir.parent / f".{out_dir.name}.building-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
