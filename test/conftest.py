@@ -90,10 +90,11 @@ def processes():
 
 
 @pytest.fixture(scope="session")
-def live_drive(tmp_path_factory) -> tuple[Path, Path]:
-    """(query session, map store) of a short simulated urban town drive, made once per test run for
-    the live tests (evaluation seed: never trained on)."""
-    root = tmp_path_factory.mktemp("live_drive")
+def sim_drive(tmp_path_factory) -> tuple[Path, Path]:
+    """(query session, map store) of a short simulated urban town drive (urban seed 1002, a 320 m
+    map drive; an evaluation seed, never trained on), made once per test run and shared by every
+    test that needs a simulated map: the live node tests and the offline evaluations."""
+    root = tmp_path_factory.mktemp("sim_drive")
     res = run_rll("simulate", "--world", "urban", "--seed", "1002", "--length-m", "320", "--out", str(root / "sim"))
     assert res.returncode == 0, res.stderr[-3000:]
     res = run_rll("build-map", str(root / "sim" / "map_session"), "--out", str(root / "map"))

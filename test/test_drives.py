@@ -27,7 +27,7 @@ from radar_lidar_loc.sim.sessions import DrivePlan, plan_drive
 from radar_lidar_loc.sim.world import World
 
 PRESETS = ("urban", "riverside", "campus")
-WORLD_SEEDS = (1000, 1001, 1002)  # held-out worlds: urban 1001 is the demo's, urban 1002 conftest's live_drive
+WORLD_SEEDS = (1000, 1001, 1002)  # held-out worlds: urban 1001 is the demo's, urban 1002 conftest's sim_drive
 ROUTES_PER_WORLD = 4  # route 0 is `rll simulate`'s; with the map and the query drive: 24 drives per preset
 # A car's limits. Yaw rate: |v| / R_min at full lock (the bicycle model's bound), and at most
 # 1 rad/s (a car reaches that only in a tight turn at speed, far beyond the 2 m/s^2 the speed

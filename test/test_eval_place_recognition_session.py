@@ -1,4 +1,4 @@
-"""`rll eval place-recognition` end to end on a short simulated drive: contract-3 JSON with the
+"""`rll eval place-recognition` end to end on the shared simulated drive: contract-3 JSON with the
 sequence and verification additions, Table I, the recall PNG."""
 
 from __future__ import annotations
@@ -12,31 +12,27 @@ from radar_lidar_loc.tracking.localizer import LocalizerConfig
 
 
 @pytest.mark.heavy
-def test_eval_place_recognition_on_short_simulated_drive(tmp_path):
-    sim = tmp_path / "sim"
-    p = run_rll("simulate", "--world", "campus", "--seed", "1004", "--length-m", "120", "--out", str(sim))
-    assert p.returncode == 0, p.stderr[-2000:]
-    p = run_rll("build-map", str(sim / "map_session"), "--out", str(tmp_path / "map"), "--no-progress")
-    assert p.returncode == 0, p.stderr[-2000:]
+def test_eval_place_recognition_on_the_shared_simulated_drive(sim_drive, tmp_path):
+    session, map_dir = sim_drive
     out = tmp_path / "pr.json"
-    p = run_rll("eval", "place-recognition", "--map", str(tmp_path / "map"), "--query", str(sim / "query_session"),
+    p = run_rll("eval", "place-recognition", "--map", str(map_dir), "--query", str(session),
              "--json", str(out), "--sequence", "4", "--sequence-step", "2", "--verify-every", "6")
     assert p.returncode == 0, p.stderr[-2000:]
     res = json.loads(out.read_text())
     assert set(res) == {"threshold_m", "n_database", "n_queries", "methods", "query_ms", "sequence", "verification"}
-    # Radar queries 2 m apart along the ~120 m drive: about 60.
-    assert res["threshold_m"] == 3.0 and res["n_database"] > 40 and res["n_queries"] >= 55
+    # The query drive's 257 radar scans, those with a keyframe within 3 m: about 230.
+    assert res["threshold_m"] == 3.0 and res["n_database"] > 120 and res["n_queries"] >= 180
     for method in ("scan_context", "shared_embedding"):
         assert set(res["methods"][method]) == {"L2L", "R2R", "R2L"}
         assert all(0.0 <= v <= 100.0 for v in res["methods"][method].values())
         assert res["query_ms"][method] > 0
     se, sc = res["methods"]["shared_embedding"], res["methods"]["scan_context"]
-    # A short campus drive: the shared embedding finds nearly every radar scan on the lidar map,
-    # Scan Context (radar intensity vs lidar height) few.
-    assert se["R2L"] >= 90.0 and se["R2L"] >= sc["R2L"] + 40.0
+    # An urban drive (the hardest preset): the shared embedding finds most radar scans on the lidar
+    # map (92 % with the shipped weights), Scan Context (radar intensity vs lidar height) few (4 %).
+    assert se["R2L"] >= 80.0 and se["R2L"] >= sc["R2L"] + 40.0
     seq = res["sequence"]
     assert (seq["scans"], seq["step"]) == (4, 2) and 0 < seq["queries"] <= res["n_queries"]
-    assert seq["R2L"] >= 90.0 and 0.0 < seq["answered_pct"] <= 100.0
+    assert seq["R2L"] >= 85.0 and 0.0 < seq["answered_pct"] <= 100.0
     # Every 6th sequence query again, answered as the node answers with odometry (sequence + verifier).
     sv = seq["verified"]
     assert sv["every"] == 6 and sv["queries"] == (seq["queries"] + 5) // 6

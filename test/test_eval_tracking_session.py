@@ -1,4 +1,4 @@
-"""`rll eval tracking` end to end on a short simulated drive: contract-3 JSON, TUM files, plots."""
+"""`rll eval tracking` end to end on the shared simulated drive: contract-3 JSON, TUM files, plots."""
 
 from __future__ import annotations
 
@@ -9,14 +9,10 @@ from conftest import run_rll
 
 
 @pytest.mark.heavy
-def test_eval_tracking_on_short_simulated_drive(tmp_path):
-    sim = tmp_path / "sim"
-    p = run_rll("simulate", "--world", "campus", "--seed", "1003", "--length-m", "80", "--out", str(sim))
-    assert p.returncode == 0, p.stderr[-2000:]
-    p = run_rll("build-map", str(sim / "map_session"), "--out", str(tmp_path / "map"))
-    assert p.returncode == 0, p.stderr[-2000:]
+def test_eval_tracking_on_the_shared_simulated_drive(sim_drive, tmp_path):
+    session, map_dir = sim_drive
     out, tum = tmp_path / "res.json", tmp_path / "est.tum"
-    p = run_rll("eval", "tracking", "--map", str(tmp_path / "map"), "--query", str(sim / "query_session"),
+    p = run_rll("eval", "tracking", "--map", str(map_dir), "--query", str(session),
              "--json", str(out), "--tum", str(tum), "--initial", "ground_truth")
     assert p.returncode == 0, p.stderr[-2000:]
     res = json.loads(out.read_text())
@@ -29,7 +25,7 @@ def test_eval_tracking_on_short_simulated_drive(tmp_path):
         assert sum(m["motion_priors"].values()) == res["frames"]
         assert m["motion_priors"]["wheel_odometry"] == res["frames"] - 1
         assert set(m["runtime_ms"]) == {"median", "p95"}
-        # The query drive's frames within 20 m of the map drive's path: all but a few on this short drive.
+        # The query drive's frames within 20 m of the map drive's path: most of them.
         assert 0.5 * res["frames"] <= m["on_map"]["frames"] <= res["frames_on_map"] <= res["frames"]
         assert m["on_map"]["rmse_translation_m"] <= m["rmse_translation_m"] * 1.5 + 0.05
     lines = tum.read_text().splitlines()

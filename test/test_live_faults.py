@@ -15,8 +15,8 @@ import pytest
 from radar_lidar_loc.evaluation.live_faults import LiveRunConfig, run_live
 
 
-def _run(live_drive, tmp_path, **kw) -> dict:
-    session, map_dir = live_drive
+def _run(sim_drive, tmp_path, **kw) -> dict:
+    session, map_dir = sim_drive
     figures = run_live(session, map_dir, tmp_path / "run", LiveRunConfig(domain_id=random.randint(101, 200), **kw))
     print(json.dumps({k: v for k, v in figures.items() if k != "rss_mb"}, indent=1))
     assert all(figures["alive_at_end"].values()), figures["alive_at_end"]
@@ -26,10 +26,10 @@ def _run(live_drive, tmp_path, **kw) -> dict:
 
 @pytest.mark.slow
 @pytest.mark.live_load
-def test_kidnap_is_declared_at_once_and_recovered_through_the_global_localizer(live_drive, tmp_path):
+def test_kidnap_is_declared_at_once_and_recovered_through_the_global_localizer(sim_drive, tmp_path):
     # 24 s ahead along the drive: > 100 m away at once (106 m on this drive since drives follow a
     # bicycle model), with the odometry going on without a jump.
-    f = _run(live_drive, tmp_path, kidnap=(8.0, 24.0))
+    f = _run(sim_drive, tmp_path, kidnap=(8.0, 24.0))
     k = f["kidnap"]
     assert k["jump_m"] >= 100.0, k
     assert k["first_pose_after_jump_error_m"] >= 100.0, k  # the jump reached the tracker
@@ -40,10 +40,10 @@ def test_kidnap_is_declared_at_once_and_recovered_through_the_global_localizer(l
 
 
 @pytest.mark.slow
-def test_map_server_killed_and_restarted_costs_only_the_scans_in_between(live_drive, tmp_path):
+def test_map_server_killed_and_restarted_costs_only_the_scans_in_between(sim_drive, tmp_path):
     # SIGKILL 8 s into the replay, back 25 s later: the tracker dead-reckons on what it has, asks the
     # new server again, and tracks on.
-    f = _run(live_drive, tmp_path, kill_map_server_at_s=8.0, map_server_down_s=25.0)
+    f = _run(sim_drive, tmp_path, kill_map_server_at_s=8.0, map_server_down_s=25.0)
     assert f["events"] and "restarted" in f["events"][-1], f["events"]
     assert f["longest_gap_s"] <= 1.0, f  # a pose for every scan the tracker got, outage or not
     rec = json.loads((tmp_path / "run" / "replay.json").read_text())
@@ -55,21 +55,21 @@ def test_map_server_killed_and_restarted_costs_only_the_scans_in_between(live_dr
 
 @pytest.mark.slow
 @pytest.mark.live_load
-def test_two_cpu_bound_processes_beside_the_nodes(live_drive, tmp_path):
-    f = _run(live_drive, tmp_path, cpu_hogs=2)
+def test_two_cpu_bound_processes_beside_the_nodes(sim_drive, tmp_path):
+    f = _run(sim_drive, tmp_path, cpu_hogs=2)
     assert f["rmse_translation_m"] <= 0.5, f
     assert f["longest_gap_s"] <= 10.0, f
     assert f["answered"] >= 0.6 * f["sent_scans"], f
 
 
-def test_fault_timeline_jumps_the_radar_and_keeps_the_odometry_continuous(live_drive):
+def test_fault_timeline_jumps_the_radar_and_keeps_the_odometry_continuous(sim_drive):
     """The kidnap timeline: no scan of the skipped stretch is sent, later scans keep their place in
     time (stamp = recorded - skip) but show the place SKIP_S further on, and the odometry goes on
     from where it was without a jump."""
     from radar_lidar_loc.datasets.session import Session
     from radar_lidar_loc.ros.fault_replay import build_timeline
 
-    session, _ = live_drive
+    session, _ = sim_drive
     with Session(session) as s:
         plain = build_timeline(s, None)
         kid = build_timeline(s, (8.0, 22.0))

@@ -88,7 +88,7 @@ def test_map_requests_ask_ahead_retry_and_stop_once_covered():
     assert req.request(12.5, new, Pose2(150.0, 250.0, math.pi / 2)) is None and req.waiting_s(12.5) == 0.0
 
 
-def test_tracker_with_map_dir_lives_on_a_garbage_tile_and_names_it(live_drive, tmp_path, ros_env, monkeypatch, capfd):
+def test_tracker_with_map_dir_lives_on_a_garbage_tile_and_names_it(sim_drive, tmp_path, ros_env, monkeypatch, capfd):
     """The tracker reading a map store (`map_dir`) whose tile under the drive is garbage: every scan
     is still tracked (the tile is unknown area), the log names the file once, /diagnostics says
     ERROR with the tile; the node's callbacks never raise."""
@@ -104,7 +104,7 @@ def test_tracker_with_map_dir_lives_on_a_garbage_tile_and_names_it(live_drive, t
     from radar_lidar_loc.ros.diagnostics import DiagnosticsReporter
     from radar_lidar_loc.ros.tracker_node import TrackerNode
 
-    session_dir, map_src = live_drive
+    session_dir, map_src = sim_drive
     mdir = tmp_path / "map"
     shutil.copytree(map_src, mdir)
     with Session(session_dir) as session:
