@@ -11,6 +11,7 @@ import pytest
 from tracking_fixtures import KeyframeGlobalLocalizer, WorldMap, make_world, radar_scan
 
 from radar_lidar_loc.config import load_config
+from radar_lidar_loc.datasets.session import RadarFrame
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig
@@ -52,11 +53,11 @@ def test_tracks_synthetic_drive_better_than_odometry(world):
     truth = drive(30, Pose2(200.0, 300.0, 0.0))
     odom = noisy_odometry(truth, rng)
     loc = make_localizer(world)
-    assert loc.process(0, radar_scan(world, truth[0] @ E, 0, rng), odom[0]) is None  # no initial pose yet
+    assert loc.process(RadarFrame(0, radar_scan(world, truth[0] @ E, 0, rng), None, odom[0])) is None  # no initial pose yet
     loc.set_initial_pose(truth[0] @ Pose2(1.0, -0.8, math.radians(1.5)), np.diag([1.0, 1.0, math.radians(2) ** 2]))
     errs, dr = [], []
     for i, (t, o) in enumerate(zip(truth, odom, strict=True)):
-        res = loc.process(i * 250_000_000, radar_scan(world, t @ E, i * 250_000, rng), o)
+        res = loc.process(RadarFrame(i * 250_000_000, radar_scan(world, t @ E, i * 250_000, rng), None, o))
         errs.append(res.pose.distance(t))
         dr.append(odom[0].inverse() @ o)
     assert res.status == "tracking" and res.update is not None
@@ -81,7 +82,7 @@ def kidnap_drive(seed: int):
 
 
 def run_drive(loc, world, truth, odom, rng):
-    return [loc.process(i * 250_000_000, radar_scan(world, truth[i] @ E, i * 250_000, rng), odom[i])
+    return [loc.process(RadarFrame(i * 250_000_000, radar_scan(world, truth[i] @ E, i * 250_000, rng), None, odom[i]))
             for i in range(len(truth))]
 
 
@@ -175,8 +176,8 @@ def test_backward_time_jump_resets(world):
     loc = make_localizer(world)
     p = Pose2(200.0, 300.0, 0.0)
     loc.set_initial_pose(p)
-    assert loc.process(10_000_000_000, radar_scan(world, p @ E, 10_000_000, rng), None) is not None
-    assert loc.process(1_000_000_000, radar_scan(world, p @ E, 1_000_000, rng), None) is None  # reset: no pose
+    assert loc.process(RadarFrame(10_000_000_000, radar_scan(world, p @ E, 10_000_000, rng), None, None)) is not None
+    assert loc.process(RadarFrame(1_000_000_000, radar_scan(world, p @ E, 1_000_000, rng), None, None)) is None  # reset: no pose
     assert not loc.initialized
 
 
@@ -292,7 +293,7 @@ def test_search_widens_with_the_uncertainty_and_finds_a_pose_beyond_the_matcher_
         loc.set_initial_pose(truth[0] @ Pose2(9.0, 0.0, 0.0), np.diag([16.0, 16.0, math.radians(1.0) ** 2]))
         errs, searched = [], []
         for i, (t, o) in enumerate(zip(truth, odom, strict=True)):
-            res = loc.process(i * 250_000_000, radar_scan(world, t @ E, i * 250_000, rng), o)
+            res = loc.process(RadarFrame(i * 250_000_000, radar_scan(world, t @ E, i * 250_000, rng), None, o))
             errs.append(res.pose.distance(t))
             searched.append(loc.searched_poses)
         results[steps] = (errs, searched)
@@ -311,12 +312,12 @@ def test_failed_matches_widen_the_published_covariance_not_the_filter(world):
     loc = make_localizer(world)
     loc.set_initial_pose(truth[0], np.diag([0.25, 0.25, math.radians(1.0) ** 2]))
     for i in range(12):
-        res = loc.process(i * 250_000_000, radar_scan(world, truth[i] @ E, i * 250_000, rng), truth[i])
+        res = loc.process(RadarFrame(i * 250_000_000, radar_scan(world, truth[i] @ E, i * 250_000, rng), None, truth[i]))
     assert res.status == "tracking" and res.failures_in_row == 0
     stds = []
     for i in range(12, 15):  # the radar sees a place 150 m away
-        res = loc.process(i * 250_000_000, radar_scan(world, truth[i] @ Pose2(150.0, 40.0, 0.0) @ E, i * 250_000, rng),
-                          truth[i])
+        res = loc.process(RadarFrame(i * 250_000_000, radar_scan(world, truth[i] @ Pose2(150.0, 40.0, 0.0) @ E,
+                                                                i * 250_000, rng), None, truth[i]))
         stds.append(math.sqrt(res.covariance[0, 0]))
         assert math.sqrt(loc.ekf.covariance[0, 0]) < 1.0  # the filter itself is unchanged by the failures
     assert stds[0] >= loc.cfg.failure_doubt_m and stds[0] < stds[1] < stds[2], stds
@@ -344,13 +345,13 @@ def test_a_map_source_that_does_not_cover_the_vehicle_is_not_matched_and_costs_n
     loc.set_initial_pose(truth[0], np.diag([0.25, 0.25, math.radians(1.0) ** 2]))
     missing = []
     for i in range(12):
-        res = loc.process(i * 250_000_000, radar_scan(world, truth[i] @ E, i * 250_000, rng), truth[i])
+        res = loc.process(RadarFrame(i * 250_000_000, radar_scan(world, truth[i] @ E, i * 250_000, rng), None, truth[i]))
         missing.append(res.map_missing)
         assert res.status == "tracking" and res.failures_in_row == 0
         assert (res.match is None) == res.map_missing
     assert missing[:5] == [False] * 5 and all(missing[6:]), missing
     part.x_max = 1e9  # the next window covers everything
-    res = loc.process(12 * 250_000_000, radar_scan(world, truth[12] @ E, 12 * 250_000, rng), truth[12])
+    res = loc.process(RadarFrame(12 * 250_000_000, radar_scan(world, truth[12] @ E, 12 * 250_000, rng), None, truth[12]))
     assert not res.map_missing and res.update is not None and res.update.accepted
     assert res.pose.distance(truth[12]) < 0.4
 
@@ -373,7 +374,7 @@ def test_a_match_flat_along_a_street_informs_only_across_it():
         loc.set_initial_pose(truth, np.diag([16.0, 1.0, math.radians(1.0) ** 2]))
         moves = []
         for i in range(8):
-            res = loc.process(i * 250_000_000, radar_scan(w, truth @ E, i * 250_000, rng), truth)
+            res = loc.process(RadarFrame(i * 250_000_000, radar_scan(w, truth @ E, i * 250_000, rng), None, truth))
             assert res.status == "tracking"
             moves.append(abs(res.pose.x - truth.x))
         std_along, std_across = math.sqrt(res.covariance[0, 0]), math.sqrt(res.covariance[1, 1])
@@ -388,7 +389,7 @@ def test_a_match_flat_along_a_street_informs_only_across_it():
     loc = make_localizer(w)
     loc.set_initial_pose(truth, np.diag([16.0, 1.0, math.radians(1.0) ** 2]))
     for i in range(6):
-        res = loc.process(i * 250_000_000, radar_scan(w, truth @ E, i * 250_000, rng), truth)
+        res = loc.process(RadarFrame(i * 250_000_000, radar_scan(w, truth @ E, i * 250_000, rng), None, truth))
         assert res.status == "tracking" and res.update is not None and res.update.accepted, res.loss_reason
     assert math.sqrt(res.covariance[0, 0]) > 3.9 and math.sqrt(res.covariance[1, 1]) < 0.5
     r = np.array([[9.0, 0.0, 0.01], [0.0, 0.04, 0.0], [0.01, 0.0, 1e-4]])

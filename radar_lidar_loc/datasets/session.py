@@ -486,7 +486,8 @@ class Session:
     several generators may run at once.
 
     `len(session)` and `session[i]` index the radar frames in time order (KISS-ICP-style dataset
-    protocol); the first `session[i]` scans the radar timestamps once.
+    protocol); the first `session[i]` scans the radar timestamps once. `for frame in session`
+    streams them (`radar_frames`), each a `RadarFrame` that `tracking.Localizer.process` takes.
     """
 
     def __init__(self, path: str | Path, require: Iterable[str] = ()) -> None:
@@ -679,6 +680,10 @@ class Session:
             conns = self._conns[TOPIC_RADAR]
             self._radar_index = [int(ts) for _, ts, _ in self._reader.messages(connections=conns)]
         return np.array(self._radar_index, dtype=np.int64)
+
+    def __iter__(self) -> Iterator[RadarFrame]:
+        # One streaming pass; without this, iteration would fall back to `__getitem__`, a seek per scan.
+        return self.radar_frames()
 
     def __len__(self) -> int:
         return self.topics.get(TOPIC_RADAR, 0)

@@ -14,7 +14,7 @@ Per world (`urban`, `riverside`, `campus`, evaluation seed >= 1000):
    (`sim.drives.query_route`), and that day's lane offsets, speeds, stops, odometry errors,
    parked cars and traffic (`sim.sessions.plan_drive`, as `rll simulate` writes its drives).
 3. Each radar scan (4 Hz) is rendered at the true pose and passed straight to
-   `Localizer.process(stamp_ns, scan, odom)` with the wheel odometry interpolated at the scan's
+   `Localizer.process(frame)` with the wheel odometry interpolated at the scan's
    stamp: no bag is written. Global localization gives the first pose and every relocalization,
    as in `rll eval tracking`.
 

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from radar_lidar_loc.atomic_files import write_json
+from radar_lidar_loc.datasets.session import RadarFrame
 from radar_lidar_loc.evaluation.endurance_scoring import NO_POSE, DriveFrames
 from radar_lidar_loc.geometry import Pose2, wrap_angle
 from radar_lidar_loc.tracking.localizer import STATUS_LOST
@@ -141,7 +142,7 @@ def stream_drive(gen, localizer, nodes: list[int], day: int, length_m: float, cf
                               cars=plan.cars_near(truth, t), rng=plan.sensor_rng)
         tl = time.perf_counter()
         was_init, was_lost, r0 = localizer.initialized, localizer.lost, localizer.relocalizations
-        res = localizer.process(stamp_us * 1000, scan, Pose2.from_array(odom[k]))
+        res = localizer.process(RadarFrame(stamp_us * 1000, scan, truth, Pose2.from_array(odom[k])))
         te = time.perf_counter()
         sim[k], lat[k] = (tl - ts) * 1e3, (te - tl) * 1e3
         reloc[k] = localizer.relocalizations > r0
@@ -174,7 +175,6 @@ class WorldRun:
 
     def __init__(self, world_name: str, cfg: EnduranceConfig):
         from radar_lidar_loc.mapping.store import MapStore
-        from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer
         from radar_lidar_loc.sim.samples import SampleGenerator
         from radar_lidar_loc.tracking.localizer import Localizer
         from radar_lidar_loc.tracking.scan_matching import make_embedder
@@ -186,11 +186,14 @@ class WorldRun:
         self.tour = map_tour(self.world, cfg)
         map_dir, _ = build_town_map(self.gen, self.tour, cfg)  # from the cache: the map phase built it
         store = MapStore(map_dir)
-        tg = time.perf_counter()
-        gl = GlobalLocalizer(store, weights=cfg.global_weights or None)
-        self.setup = {"global_localizer_load_s": round(time.perf_counter() - tg, 1), "keyframes_in_database": len(gl)}
         lcfg = cfg.localizer
         embedder = make_embedder(lcfg) if lcfg.method != "odometry_only" else None
-        self.localizer = Localizer(store, lcfg, gl, base_to_radar=self.gen.base_to_radar, embedder=embedder)
+        tg = time.perf_counter()
+        # Global localization on the map's keyframes (the Localizer's default): what the timing is of.
+        self.localizer = Localizer(store, lcfg, base_to_radar=self.gen.base_to_radar, embedder=embedder,
+                                   global_weights=cfg.global_weights)
+        gl = self.localizer.global_localizer
+        assert gl is not None  # a built town map has keyframes
+        self.setup = {"global_localizer_load_s": round(time.perf_counter() - tg, 1), "keyframes_in_database": len(gl)}
         self.localizer.warm_up()
         self.setup["world_setup_s"] = round(time.perf_counter() - tw, 1)

@@ -214,20 +214,20 @@ class TrackingPipeline:
 
     def __init__(self, store, session, config: TrackingEvalConfig | None = None) -> None:
         from radar_lidar_loc.nn.weights import set_threads
-        from radar_lidar_loc.tracking.localizer import Localizer
+        from radar_lidar_loc.tracking.localizer import FROM_MAP, Localizer
 
         self.store, self.session = store, session
         self.config = cfg = config or TrackingEvalConfig()
         set_threads()
-        self.global_localizer = None
-        if cfg.initial == "global":
-            from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer
-
-            self.global_localizer = GlobalLocalizer(store, weights=cfg.global_weights or None)
         e = session.info.base_to_radar
-        # Only the main method localizes globally until it has its first pose (see `run`).
-        self.localizers = {m: Localizer(store, dataclasses.replace(cfg.localizer, method=m),
-                                        self.global_localizer if i == 0 else None, base_to_radar=e)
+        # The main method localizes globally on the map (Localizer's default) when the first pose
+        # comes from global localization; the baselines only once it has its first pose (see `run`).
+        main = Localizer(store, dataclasses.replace(cfg.localizer, method=cfg.methods[0]),
+                         FROM_MAP if cfg.initial == "global" else None, base_to_radar=e,
+                         global_weights=cfg.global_weights)
+        self.global_localizer = main.global_localizer
+        self.localizers = {m: main if i == 0 else Localizer(store, dataclasses.replace(cfg.localizer, method=m),
+                                                             None, base_to_radar=e)
                            for i, m in enumerate(cfg.methods)}
 
     def run(self, progress: bool = True) -> TrackingResult:
@@ -254,7 +254,7 @@ class TrackingPipeline:
                     loc.set_initial_pose(frame.gt, init_cov)
             for m, loc in locs.items():
                 was = loc.initialized
-                res = loc.process(frame.stamp_ns, frame.scan, frame.odom)
+                res = loc.process(frame)
                 rec = records[m]
                 if res is None:
                     rec.lost += 1

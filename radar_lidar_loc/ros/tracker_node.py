@@ -57,6 +57,7 @@ from geometry_msgs.msg import PointStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import OccupancyGrid, Odometry
 from std_srvs.srv import Trigger
 
+from radar_lidar_loc.datasets.session import RadarFrame
 from radar_lidar_loc.errors import BadInputError, RllError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.radar import PolarScan, RadarInputConfig
@@ -336,7 +337,7 @@ class TrackerNode:
         self.global_source.scan_stamp_ns = stamp_ns
         odom = self._odom_at(stamp_ns)
         try:
-            res = self.localizer.process(stamp_ns, scan, odom)
+            res = self.localizer.process(RadarFrame(stamp_ns, scan, None, odom))
         except RllError as exc:
             self.diag.count("scans_failed")
             self.log.warn(re.sub(r"[-0-9.]+", "#", str(exc)), f"tracking failed on this scan: {exc}")

@@ -8,7 +8,11 @@ odometry), `map_window` (map windows as the matcher sees them), `filter` (the EK
 Frames: the state is the pose of `base_link` in `map`; the radar sits at `base_to_radar` on the
 vehicle (`tracking.scan_matching` carries poses and covariances between the two).
 
-Per scan (`process`):
+Construction: `Localizer(map_store)` on a `mapping.MapStore` finds its first pose (and every
+relocalization) by place recognition on the map's keyframes (`FROM_MAP`, the default); pass another
+`global_localizer` (the tracker node's topic source), or None for poses from `set_initial_pose` only.
+
+Per scan (`process(frame)`, a session's radar frame: stamp, scan, odometry):
 1. Not initialised: ask the global localizer (if any) for a pose; a verified one starts the
    filter, otherwise the result is None ("waiting for initial pose").
 2. Predict with the odometry increment (`odom` = base_link pose in the odom frame, any origin) or,
@@ -34,10 +38,12 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 
-from radar_lidar_loc.errors import BadInputError
+from radar_lidar_loc.errors import BadInputError, BadMapError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.radar import CTS350X_DOPPLER_BETA_S, PolarScan
 from radar_lidar_loc.tracking.filter import FilterConfig, PoseEKF, UpdateOutcome
@@ -131,13 +137,44 @@ class LocalizerConfig:
             raise BadInputError("parameters 'failure_doubt_m' and 'failure_doubt_deg' must be >= 0")
 
 
+class ScanFrame(Protocol):
+    """What `Localizer.process` takes: one radar scan with its stamp and odometry, as a session's
+    radar frames (`datasets.RadarFrame`, `for frame in Session(path)`) are.
+
+    stamp_ns: the scan's stamp (int ns, its middle azimuth's time); scan: the polar scan (radar
+    frame); odom: base_link's pose in the odometry frame (any origin) at that stamp, or None
+    (no wheel odometry: the scan is predicted by radar odometry).
+    """
+
+    @property
+    def stamp_ns(self) -> int: ...
+
+    @property
+    def scan(self) -> PolarScan: ...
+
+    @property
+    def odom(self) -> Pose2 | None: ...
+
+
+class _FromMap:
+    """The type of `FROM_MAP`."""
+
+    def __repr__(self) -> str:
+        return "FROM_MAP"
+
+
+# Localizer's default global localizer: place recognition on the map store's keyframes.
+FROM_MAP: Any = _FromMap()
+
+
 @dataclass
 class TrackResult:
     """What the localizer made of one scan.
 
-    pose: base_link in map; covariance (3, 3) over (x m, y m, yaw rad): the filter's, widened
-    while matches fail (`LocalizerConfig.failure_doubt_m`); status: "tracking" or
-    "lost"; velocity: (vx m/s, vy m/s, wz rad/s) of base_link in its own frame; match/update: the
+    stamp_ns: the scan's stamp (ns); pose: base_link in map (`pose.x`, `pose.y` m, `pose.yaw` rad);
+    covariance (3, 3) over (x m, y m, yaw rad): the filter's, widened while matches fail
+    (`LocalizerConfig.failure_doubt_m`); status: "tracking" or "lost" (`STATUS_TRACKING`,
+    `STATUS_LOST`); velocity: (vx m/s, vy m/s, wz rad/s) of base_link in its own frame; match/update: the
     matcher's and the gate's outcome (None when not run); relocalized: this scan re-initialised
     the filter from global localization; runtime_ms: wall time of `process` for this scan.
     """
@@ -177,19 +214,28 @@ def _scan_matcher(cfg: LocalizerConfig, map_view: MapView, base_to_radar: Pose2,
 
 
 class Localizer:
-    """The online localizer (docs/internal-api.md).
+    """The online localizer (docs/internal-api.md; public API: docs/contracts.md §5).
 
     map_store: anything with `.window(x, y, yaw, size_px, resolution_m) -> (W, W) float32`
       (a `MapStore`, or the tracker node's window on `/map/local`); may be None until a map arrives
       (`set_map_source`).
-    global_localizer: anything with `.localize(scan, base_to_radar) -> GlobalPose | None` (None: no new
-      answer), or None.
-    base_to_radar: the radar's mounting pose on base_link.
+    config: the pipeline's settings (None = the defaults, those of config/tracker.yaml `localizer.*`).
+    global_localizer: where first poses and relocalizations come from: `FROM_MAP` (the default) =
+      a `place_recognition.GlobalLocalizer` on `map_store`'s keyframes (with `global_weights`,
+      None = the shipped ones) when the map source has keyframes (a `MapStore`), else none; or
+      anything with `.localize(scan, base_to_radar) -> GlobalPose | None` (None: no new answer);
+      or None: no global localization (poses from `set_initial_pose`).
+    base_to_radar: the radar's mounting pose on base_link (m, rad; a session's
+      `info.base_to_radar`).
+    embedder: the matcher's network (None = from `config`); shared by callers that build several.
+    Raises `BadMapError` when the default global localizer cannot be built (a map without keyframes).
     """
 
-    def __init__(self, map_store, config: LocalizerConfig | None = None, global_localizer=None,
-                 base_to_radar: Pose2 = Pose2(), embedder=None) -> None:
+    def __init__(self, map_store, config: LocalizerConfig | None = None, global_localizer: Any = FROM_MAP,
+                 base_to_radar: Pose2 = Pose2(), embedder=None, global_weights: str | Path | None = None) -> None:
         self.cfg = config or LocalizerConfig()
+        if global_localizer is FROM_MAP:
+            global_localizer = _place_recognition(map_store, global_weights)
         self.global_localizer = global_localizer
         self.base_to_radar = base_to_radar
         self.map_view = MapView(map_store, self.cfg.map_window)
@@ -284,15 +330,17 @@ class Localizer:
         self._last_odom = None
 
     # ------------------------------------------------------------------ per scan
-    def process(self, stamp_ns: int, scan: PolarScan, odom: Pose2 | tuple | None = None) -> TrackResult | None:
-        """Track one scan (stamp in ns; odom = base_link pose in the odom frame or None).
+    def process(self, frame: ScanFrame) -> TrackResult | None:
+        """Track one radar frame (`ScanFrame`: `stamp_ns`, `scan`, `odom`; a session's frames are).
 
-        Returns None while there is no initial pose (and global localization could not give one).
-        A stamp earlier than the previous one resets the localizer (a looping bag).
+        Returns the scan's pose of base_link in map with its covariance and status, or None while
+        there is no initial pose (and global localization could not give one). A stamp earlier
+        than the previous one resets the localizer (a looping bag). A frame without those fields,
+        or with a non-integer stamp, a scan that is not a `PolarScan` or an odometry pose that is
+        not (x, y, yaw), raises `BadInputError`.
         """
         t0 = time.perf_counter()
-        if odom is not None and not isinstance(odom, Pose2):
-            odom = Pose2.from_array(odom)
+        stamp_ns, scan, odom = _frame_fields(frame)
         if self._last_stamp_ns is not None and stamp_ns < self._last_stamp_ns:
             self.reset()
         relocalized = False
@@ -509,6 +557,39 @@ class Localizer:
             # match as strong as a verified place may pull the dead-reckoned track (or end the loss).
             return match, None
         return match, self.ekf.update(z, informative_part(r, self.cfg.uninformative_std_m))
+
+
+def _place_recognition(map_store, weights: str | Path | None):
+    """The default global localizer: place recognition on the map source's keyframes, or None
+    when it has none to offer (no map yet, or a map window that holds no keyframes)."""
+    if map_store is None or not callable(getattr(map_store, "keyframes", None)):
+        return None
+    # Imported here: place recognition loads its network; a Localizer given its poses never needs it.
+    from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer
+
+    try:
+        return GlobalLocalizer(map_store, weights=weights or None)
+    except BadMapError as exc:
+        raise BadMapError(f"{exc} (or pass global_localizer=None and give poses with set_initial_pose)") from exc
+
+
+def _frame_fields(frame: ScanFrame) -> tuple[int, PolarScan, Pose2 | None]:
+    """(stamp ns, scan, odometry pose) of a frame, checked."""
+    try:
+        stamp_ns, scan, odom = frame.stamp_ns, frame.scan, frame.odom
+    except AttributeError as exc:
+        raise BadInputError(f"Localizer.process takes a radar frame with stamp_ns, scan and odom (a Session's "
+                            f"frames), got {type(frame).__name__}") from exc
+    if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)):
+        raise BadInputError(f"frame.stamp_ns must be an integer (ns), got {stamp_ns!r}")
+    if not isinstance(scan, PolarScan):
+        raise BadInputError(f"frame.scan must be a radar_lidar_loc.radar.PolarScan, got {type(scan).__name__}")
+    if odom is not None and not isinstance(odom, Pose2):
+        try:
+            odom = Pose2.from_array(odom)
+        except (TypeError, ValueError, IndexError) as exc:
+            raise BadInputError(f"frame.odom must be a Pose2 (x m, y m, yaw rad) or None, got {odom!r}") from exc
+    return int(stamp_ns), scan, odom
 
 
 def informative_part(r: np.ndarray, max_std_m: float) -> np.ndarray:
