@@ -1,4 +1,5 @@
-"""The demo's path across processes on a short drive, scored against ground truth; evo agrees."""
+"""The demo's path across processes on a short drive, scored against ground truth; evo agrees; its
+result bag reads with the mcap reader."""
 
 import json
 import math
@@ -12,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import default_sigint
+from test_bag_readers import check_result_bag
 
 from radar_lidar_loc.evaluation.tum import read_tum
 
@@ -33,6 +35,15 @@ def test_demo_path_on_a_short_drive(tmp_path, ros_env):
     assert live["rmse_translation_m"] < odo["rmse_translation_m"], summary
     for name in ("estimate.tum", "ground_truth.tum", "trajectory.png", "errors.png"):
         assert (run_dir / name).is_file(), name
+    # The result bag, read with the mcap reader: the session's radar and ground truth, the map, and
+    # the live nodes' /radar_pose (one per recorded pose), /radar_odom and /diagnostics.
+    counts, first = check_result_bag(run_dir / "result_bag", Path(summary["query"]), Path(summary["map"]))
+    assert counts == summary["result_bag"]["messages"]
+    assert counts["/radar_pose"] == counts["/tf"] == live["frames"], counts
+    assert counts["/radar_odom"] >= 0.9 * live["frames"] and counts["/diagnostics"] > 0, counts
+    assert counts["/radar/polar"] == summary["live"]["frames_in_session"]
+    names = {st.name.split(":")[0] for st in first["/diagnostics"].status}
+    assert names <= {"map_server", "global_localizer", "tracker"}, names
     # Every process the demo started is gone.
     # (every node's command line names a path under tmp_path: the map, the session or the run folder)
     leftover = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)

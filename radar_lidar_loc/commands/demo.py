@@ -9,8 +9,11 @@
 5. score the recorded `/radar_pose` against ground truth beside the odometry-only baseline
    (`evaluation.tracking.score_recorded`), and the same data offline through the pipeline of
    `rll eval tracking` (`evaluation.tracking.TrackingPipeline`, the same `Localizer`),
-6. write TUM files, a trajectory + error plot and `summary.json` into a timestamped run folder
-   (`DIR/latest` points at it), and stop every process it started (also on Ctrl-C or failure).
+6. write TUM files, a trajectory + error plot, a result bag (`result_bag/`: the live nodes'
+   `/radar_pose`, `/radar_odom` and `/diagnostics` as the recorder got them, with the session's
+   radar and ground truth and the map; `evaluation.result_bag`) and `summary.json` into a
+   timestamped run folder (`DIR/latest` points at it), and stop every process it started (also on
+   Ctrl-C or failure).
 """
 
 from __future__ import annotations
@@ -25,6 +28,8 @@ from pathlib import Path
 from radar_lidar_loc.errors import BadInputError, RllError
 
 DEFAULT_CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "radar_lidar_loc"
+LIVE_TOPICS_DIR = "live_topics"  # the recorder's bag of the live /radar_pose, /radar_odom, /diagnostics
+RESULT_BAG_DIR = "result_bag"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -78,7 +83,8 @@ def _run_folder(out: Path) -> Path:
 
 
 def _live_run(query: Path, map_dir: Path, run_dir: Path, rate: float) -> tuple[Path, float]:
-    """Nodes as separate processes, the player, the recorder; returns the recorder's CSV path."""
+    """Nodes as separate processes, the player, the recorder; returns the recorder's CSV path and
+    the run's duration (s). The recorder also records the live topics into `run_dir/live_topics`."""
     from radar_lidar_loc.datasets.session import Session
     from radar_lidar_loc.ros.launching import ProcessGroup, ros_environment
 
@@ -99,7 +105,8 @@ def _live_run(query: Path, map_dir: Path, run_dir: Path, rate: float) -> tuple[P
         # The tracker as a user starts it: its map comes from map_server (the shipped default).
         group.start_module("tracker", "radar_lidar_loc.ros.tracker_node",
                            ["--ros-args", *sim_time, *extrinsic])
-        group.start_module("recorder", "radar_lidar_loc.ros.pose_recorder", [str(prefix), "--ros-args", *sim_time])
+        group.start_module("recorder", "radar_lidar_loc.ros.pose_recorder",
+                           [str(prefix), "--bag", str(run_dir / LIVE_TOPICS_DIR), "--ros-args", *sim_time])
         # Each node's start-up line once it has loaded what it needs.
         ready = {"map_server": "tiles, /map", "global_localizer": "ready in", "tracker": "listening on /radar/polar",
                  "recorder": "recorder ready"}
@@ -159,6 +166,20 @@ def _score_live(csv_path: Path, query: Path, run_dir: Path, title: str) -> dict:
     return scored.to_json()
 
 
+def _result_bag(query: Path, map_dir: Path, run_dir: Path) -> dict[str, int]:
+    """`run_dir/result_bag`: the recorded live topics with the session's radar and ground truth and
+    the map (`evaluation.result_bag`) -> messages per topic."""
+    from radar_lidar_loc.datasets.session import Session
+    from radar_lidar_loc.evaluation.result_bag import read_recording, write_result_bag
+    from radar_lidar_loc.mapping.store import MapStore
+
+    estimates, recorded = read_recording(run_dir / LIVE_TOPICS_DIR)
+    counts = write_result_bag(run_dir / RESULT_BAG_DIR, Session(query), MapStore(map_dir), estimates,
+                              recorded=recorded)
+    print(f"[demo] result bag {run_dir / RESULT_BAG_DIR}: " + ", ".join(f"{t} {n}" for t, n in counts.items()))
+    return counts
+
+
 def _offline_eval(query: Path, map_dir: Path, run_dir: Path) -> dict:
     """The same data through the offline pipeline (`rll eval tracking`'s, shared embedding and
     odometry only); its outputs go to `run_dir/eval_tracking*`. Returns its JSON."""
@@ -209,12 +230,14 @@ def run(args: argparse.Namespace) -> int:
     summary: dict = {"world": args.world, "seed": args.seed, "length_m": args.length_m, "rate": args.rate,
                      "map": str(map_dir), "query": str(query), "live": _score_live(csv_path, query, run_dir, title),
                      "live_run_s": round(live_s, 1)}
+    summary["result_bag"] = {"path": str(run_dir / RESULT_BAG_DIR), "messages": _result_bag(query, map_dir, run_dir)}
     if not args.no_offline_eval:
         print("[demo] the same data offline: rll eval tracking")
         summary["offline_eval"] = _offline_eval(query, map_dir, run_dir)
     summary["total_s"] = round(time.monotonic() - t_start, 1)
     write_json(run_dir / "summary.json", summary)
     _print_table(summary)
-    print(f"[demo] outputs in {run_dir} (summary.json, estimate.tum, ground_truth.tum, trajectory.png, errors.png)")
+    print(f"[demo] outputs in {run_dir} (summary.json, estimate.tum, ground_truth.tum, trajectory.png, errors.png, "
+          f"{RESULT_BAG_DIR}/: open it in Foxglove with config/foxglove_results.json)")
     print(f"[demo] done in {summary['total_s']:.0f} s")
     return 0

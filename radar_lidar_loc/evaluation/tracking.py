@@ -26,15 +26,20 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.evaluation.metrics import path_length, pose_errors, rmse, runtime_summary
 from radar_lidar_loc.geometry import Pose2, interpolate_poses
-from radar_lidar_loc.tracking.localizer import METHODS, LocalizerConfig
+from radar_lidar_loc.tracking.localizer import METHODS, LocalizerConfig, TrackResult
+
+if TYPE_CHECKING:
+    from radar_lidar_loc.datasets.session import RadarFrame
 
 INITIAL = ("global", "ground_truth")
 
@@ -230,8 +235,13 @@ class TrackingPipeline:
                                                              None, base_to_radar=e)
                            for i, m in enumerate(cfg.methods)}
 
-    def run(self, progress: bool = True) -> TrackingResult:
-        """Process every radar frame (up to `max_frames`) with every method; progress bar on stderr."""
+    def run(self, progress: bool = True,
+            on_frame: Callable[[RadarFrame, dict[str, TrackResult | None]], None] | None = None) -> TrackingResult:
+        """Process every radar frame (up to `max_frames`) with every method; progress bar on stderr.
+
+        on_frame: called after each frame with ground truth, with every method's `TrackResult`
+        (None before its first pose), e.g. to write a result bag of the main method.
+        """
         from tqdm import tqdm
 
         cfg, session, locs = self.config, self.session, self.localizers
@@ -252,9 +262,10 @@ class TrackingPipeline:
             if cfg.initial == "ground_truth" and not locs[main].initialized:
                 for loc in locs.values():
                     loc.set_initial_pose(frame.gt, init_cov)
+            results: dict[str, TrackResult | None] = {}
             for m, loc in locs.items():
                 was = loc.initialized
-                res = loc.process(frame)
+                res = results[m] = loc.process(frame)
                 rec = records[m]
                 if res is None:
                     rec.lost += 1
@@ -272,6 +283,8 @@ class TrackingPipeline:
                 rec.lost += int(res.status == "lost")
                 if res.motion_prior:
                     rec.priors[res.motion_prior] = rec.priors.get(res.motion_prior, 0) + 1
+            if on_frame is not None:
+                on_frame(frame, results)
         if not gt_poses:
             raise BadInputError(f"{session.path} has no radar frames with ground truth: cannot evaluate")
         truth = np.asarray(gt_poses)

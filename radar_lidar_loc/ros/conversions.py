@@ -3,6 +3,7 @@ what comes in: a bad field raises `BadInputError` naming it."""
 
 from __future__ import annotations
 
+import importlib
 import math
 
 import numpy as np
@@ -29,6 +30,13 @@ def stamp_to_ns(stamp) -> int:
 def ns_to_stamp(ns: int) -> Time:
     """Integer nanoseconds -> builtin_interfaces/Time."""
     return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def message_class(name: str) -> type:
+    """A message type name as rosbags and the bags spell it ("nav_msgs/msg/OccupancyGrid") -> the
+    rclpy message class, for the core's message builders (e.g. `mapping.occupancy_grid`)."""
+    package, kind, cls = name.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), cls)
 
 
 def scan_from_image_msg(msg, layout: str, params: RadarParams) -> PolarScan:

@@ -32,8 +32,16 @@ from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
 
 from radar_lidar_loc.errors import BadInputError, RllError
+from radar_lidar_loc.mapping.occupancy_grid import (
+    FULL_MAP_RESOLUTION_M,
+    LOCAL_UPDATE_DISTANCE_M,
+    LOCAL_WINDOW_RESOLUTION_M,
+    LOCAL_WINDOW_SIZE_M,
+    local_window_due,
+    occupancy_grid_msg,
+)
 from radar_lidar_loc.mapping.store import GridWindow, MapStore
-from radar_lidar_loc.ros.conversions import pose_from_msg
+from radar_lidar_loc.ros.conversions import message_class, pose_from_msg, stamp_to_ns
 from radar_lidar_loc.ros.diagnostics import DiagnosticsReporter, ThrottledLog
 from radar_lidar_loc.ros.node_main import run_node
 from radar_lidar_loc.ros.parameters import declare_config
@@ -45,13 +53,12 @@ class MapServerConfig:
     """Parameters of `map_server` (config/map_server.yaml). Metres unless stated."""
 
     map_dir: str = ""
-    # 300 m: the tracker's matches read 62 m around the radar, plus room to drive before the next
-    # window. 0.25 m: the map store's own cells, so the tracker sees the same map as from map_dir.
-    window_size_m: float = 300.0
-    window_resolution_m: float = 0.25
-    update_distance_m: float = 20.0
+    # The serving defaults (why these sizes: mapping/occupancy_grid.py), shared with result bags.
+    window_size_m: float = LOCAL_WINDOW_SIZE_M
+    window_resolution_m: float = LOCAL_WINDOW_RESOLUTION_M
+    update_distance_m: float = LOCAL_UPDATE_DISTANCE_M
     request_hold_s: float = 10.0
-    full_map_resolution_m: float = 1.0
+    full_map_resolution_m: float = FULL_MAP_RESOLUTION_M
     cache_tiles: int = 64
     frame_id: str = "map"
 
@@ -74,19 +81,10 @@ class MapServerConfig:
 
 
 def grid_to_msg(grid: GridWindow, frame_id: str, stamp) -> OccupancyGrid:
-    """GridWindow -> nav_msgs/OccupancyGrid (origin = outer corner of cell (0, 0), yaw 0)."""
-    msg = OccupancyGrid()
-    msg.header.frame_id = frame_id
-    msg.header.stamp = stamp
-    msg.info.map_load_time = stamp
-    msg.info.resolution = float(grid.resolution_m)
-    msg.info.width = grid.width
-    msg.info.height = grid.height
-    msg.info.origin.position.x = float(grid.origin_x)
-    msg.info.origin.position.y = float(grid.origin_y)
-    msg.info.origin.orientation.w = 1.0
-    msg.data = array.array("b", grid.data.tobytes())
-    return msg
+    """GridWindow -> nav_msgs/OccupancyGrid (origin = outer corner of cell (0, 0), yaw 0), built by
+    the core's `occupancy_grid_msg` (the same message a result bag holds)."""
+    return occupancy_grid_msg(grid, frame_id, stamp_to_ns(stamp), message_class,
+                              lambda cells: array.array("b", cells.tobytes()))
 
 
 class MapServerNode(Node):
@@ -146,8 +144,7 @@ class MapServerNode(Node):
     # ------------------------------------------------------------------ serving
     def _centre(self, x: float, y: float, stamp, source: str) -> None:
         self.diag.count("centres_received")
-        last = self._last_centre
-        if last is not None and math.hypot(x - last[0], y - last[1]) < self.cfg.update_distance_m:
+        if not local_window_due(self._last_centre, x, y, self.cfg.update_distance_m):
             return
         t0 = time.perf_counter()
         try:

@@ -73,6 +73,7 @@ from radar_lidar_loc.tracking.localizer import (
     PRIOR_RADAR,
     PRIOR_WHEEL,
     STATUS_LOST,
+    VELOCITY_VARIANCES,
     Localizer,
     LocalizerConfig,
 )
@@ -449,7 +450,7 @@ class TrackerNode:
         msg.pose = pm.pose
         vx, vy, wz = res.velocity
         msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.angular.z = vx, vy, wz
-        msg.twist.covariance = [float(v) for v in cov3_to_ros6x6(np.diag([0.25, 0.25, 0.01]))]
+        msg.twist.covariance = [float(v) for v in cov3_to_ros6x6(np.diag(VELOCITY_VARIANCES))]
         return msg
 
     def _publish_tf(self, map_to_odom: Pose2, stamp_msg) -> None:

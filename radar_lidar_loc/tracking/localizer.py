@@ -64,6 +64,9 @@ STATUS_LOST = "lost"
 PRIOR_WHEEL = "wheel_odometry"
 PRIOR_RADAR = "radar_odometry"
 PRIOR_CONSTANT_VELOCITY = "constant_velocity"
+# The variances /radar_odom states for TrackResult.velocity (vx, vy in (m/s)^2, wz in (rad/s)^2):
+# fixed, the velocity's uncertainty is not estimated (0.5 m/s, 0.1 rad/s standard deviations).
+VELOCITY_VARIANCES = (0.25, 0.25, 0.01)
 # Variance (m^2) given to a match's uninformative direction: (1 km)^2, i.e. no information there.
 UNINFORMATIVE_VAR_M2 = 1.0e6
 
