@@ -13,8 +13,11 @@ setup(
     license="Apache-2.0",
     python_requires=">=3.10",
     packages=find_packages(exclude=["test", "test.*"]),
+    # The data the package reads at run time, listed: the shipped weights and the simulator presets
+    # (test/test_python_api.py checks a wheel holds them). include_package_data would take the
+    # same files but warns that setuptools may drop such data folders (not packages) in future.
     package_data={PACKAGE: ["nn/weights/*.pt", "nn/weights/*.yaml", "sim/presets/*.yaml"]},
-    include_package_data=True,
+    include_package_data=False,
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
