@@ -143,6 +143,9 @@ def test_every_readme_command_is_run_or_listed():
                              f"with a reason: {unaccounted}")
     stale = [c for c in (*NOT_RUN, *FILLED_IN) if c not in every]
     assert not stale, f"listed in test/test_readme_commands.py but no longer in the README: {stale}"
+    # Python examples: the one test/test_python_api.py runs (the "Python API" section's).
+    python_blocks = re.findall(r"^\s*```python\s*$", README.read_text(), flags=re.M)
+    assert len(python_blocks) == 1, "a new ```python block in the README: run it in test/test_python_api.py"
 
 
 def test_shell_blocks_parsing():
