@@ -38,7 +38,6 @@ from radar_lidar_loc.radar import PolarScan  # noqa: E402
 from radar_lidar_loc.sample_data import OXFORD_SAMPLE  # noqa: E402
 from radar_lidar_loc.sim import realism  # noqa: E402
 from radar_lidar_loc.sim.radar_model import MODEL_FILE, RadarRenderer, load_radar_model  # noqa: E402
-from radar_lidar_loc.sim.realism import scan_stats  # noqa: E402  (the calibration's statistics)
 from radar_lidar_loc.sim.samples import SampleGenerator  # noqa: E402
 
 DEFAULT_DATA = OXFORD_SAMPLE
@@ -68,14 +67,6 @@ STEPS = {"gain_db": 3.0, "noise_db": 1.0, "noise_near_db": 1.5, "noise_decay_m":
 CALIBRATION_SEED = 11
 FIT_STATS = ("intensity", "noise_floor", "speckle", "azimuth_blur", "behind_first_hit", "radial_streaks")
 MIN_CONTRAST_DB = 25.0
-
-
-def real_stats(data_dir: Path) -> dict:
-    """`scan_stats` of all real scans in `data_dir/radar` (Oxford PNGs), whole range."""
-    files = sorted((data_dir / "radar").glob("*.png"))
-    if not files:
-        raise SystemExit(f"no radar PNGs in {data_dir / 'radar'}")
-    return scan_stats(np.stack([PolarScan.from_oxford_png(f).intensities for f in files]))
 
 
 def loss(result: dict) -> float:

@@ -104,6 +104,15 @@ def scan_stats(intensities: np.ndarray) -> dict:
             "azimuth_cv": float(np.std(x.reshape(-1, x.shape[-2], x.shape[-1]).mean(axis=2)) / max(float(x.mean()), 1e-6))}
 
 
+def real_scan_stats(radar_dir: Path) -> dict:
+    """`scan_stats` of every Oxford-layout radar PNG in `radar_dir`, whole range: the real side of
+    the simulator's radar statistics (test_calibration, scripts/calibrate_radar.py)."""
+    files = sorted(Path(radar_dir).glob("*.png"))
+    if not files:
+        raise BadInputError(f"no radar PNGs in {radar_dir}: give the radar/ folder of an Oxford-layout sequence")
+    return scan_stats(np.stack([PolarScan.from_oxford_png(f).intensities for f in files]))
+
+
 # ---------------------------------------------------------------------------------- lidar world
 @dataclass
 class LidarWorldConfig:
