@@ -316,6 +316,15 @@ def test_eval_tracking_result_bag_on_the_real_sample(oxford, tmp_path):
     assert len(st) == 1 and st[0].name == "rll eval tracking: shared_embedding" and st[0].level == 0
     values = {kv.key: kv.value for kv in st[0].values}
     assert values["status"] == "tracking" and float(values["position_std_m"]) > 0
+    # --max-frames: the bag ends with the last frame processed.
+    short = tmp_path / "short"
+    _rll(["eval", "tracking", "--map", str(map_dir), "--query", str(session), "--json", str(short / "e.json"),
+          "--tum", str(short / "e.tum"), "--methods", "shared_embedding", "--max-frames", "4", "--bag", str(short / "bag")])
+    _, counts4, _ = read_mcap(short / "bag")
+    last = int(Session(session).radar_stamps()[3])
+    gt_t, _ = Session(session).ground_truth()
+    assert counts4[TOPIC_RADAR] == counts4[TOPIC_CARTESIAN] == 4 and counts4[TOPIC_POSE] <= 4, counts4
+    assert counts4[TOPIC_GT] == int((gt_t <= last).sum()) < counts[TOPIC_GT], counts4
     # An existing bag is kept without --force.
     out2 = tmp_path / "again"
     code = rll(["eval", "tracking", "--map", str(map_dir), "--query", str(session), "--json", str(out2 / "e.json"),

@@ -65,16 +65,20 @@ def run(args: argparse.Namespace) -> int:
             raise BadInputError(f"{p} exists: pass --force to overwrite it")
     store, session = MapStore(args.map), Session(args.query)
     estimates: list[Estimate] = []
+    last_frame_ns: list[int] = []
 
     def keep_main(frame, results) -> None:
+        last_frame_ns[:] = [frame.stamp_ns]
         res = results[cfg.methods[0]]
         if res is not None:
             estimates.append(Estimate.from_track_result(res))
 
     result = TrackingPipeline(store, session, cfg).run(on_frame=keep_main if args.bag else None)
     if args.bag:  # before the JSON, which is written last (docs/contracts.md §3)
+        # With --max-frames the bag ends where the run stopped.
+        until = last_frame_ns[0] if args.max_frames > 0 and last_frame_ns else None
         counts = write_result_bag(args.bag, session, store, estimates, overwrite=args.force,
-                                  diagnostics_name=f"rll eval tracking: {cfg.methods[0]}")
+                                  diagnostics_name=f"rll eval tracking: {cfg.methods[0]}", until_ns=until)
         print(f"result bag {args.bag}: " + ", ".join(f"{t} {n}" for t, n in counts.items()), file=sys.stderr)
     result.write(args.json, args.tum)
     print(result.table(), file=sys.stderr)

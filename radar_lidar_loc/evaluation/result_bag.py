@@ -280,14 +280,16 @@ def _cartesian_msg(ts: Any, image: np.ndarray, stamp_ns: int) -> Any:
 # ---------------------------------------------------------------------------------------- writing
 def write_result_bag(path: str | Path, session: Any, store: Any, estimates: Sequence[Estimate], *,
                      recorded: Sequence[RawMessage] = (), config: ResultBagConfig | None = None,
-                     overwrite: bool = False, diagnostics_name: str = "localizer") -> dict[str, int]:
+                     overwrite: bool = False, diagnostics_name: str = "localizer",
+                     until_ns: int | None = None) -> dict[str, int]:
     """Write the result bag (module docstring) of a run over `session` (`datasets.Session`) on the
     map `store` (`mapping.MapStore`) -> messages per topic.
 
     estimates: the run's poses (any order); `recorded`: messages of the live nodes (topics of
     `LIVE_TOPICS`), copied instead of the ones the estimates would give; `diagnostics_name`: the
-    status name of the estimates' `/diagnostics`. The bag is built beside `path` and moved into
-    place when complete; an existing `path` is replaced only with `overwrite`.
+    status name of the estimates' `/diagnostics`; `until_ns`: the session's messages after this
+    time (ns) are left out (a run that stopped early, `--max-frames`). The bag is built beside
+    `path` and moved into place when complete; an existing `path` is replaced only with `overwrite`.
     """
     cfg = config or ResultBagConfig()
     path = Path(path)
@@ -306,7 +308,8 @@ def write_result_bag(path: str | Path, session: Any, store: Any, estimates: Sequ
     try:
         built = tmp / path.name
         with BagWriter(built, compress=cfg.compress, latched=LATCHED_TOPICS) as bag:
-            _fill(bag, session, store, sorted(estimates, key=lambda e: e.stamp_ns), recorded, cfg, diagnostics_name)
+            _fill(bag, session, store, sorted(estimates, key=lambda e: e.stamp_ns), recorded, cfg, diagnostics_name,
+                  until_ns)
         counts = dict(bag.counts)
         replace_directory(built, path)
     finally:
@@ -315,13 +318,15 @@ def write_result_bag(path: str | Path, session: Any, store: Any, estimates: Sequ
 
 
 def _fill(bag: BagWriter, session: Any, store: Any, estimates: list[Estimate], recorded: Sequence[RawMessage],
-          cfg: ResultBagConfig, diagnostics_name: str) -> None:
+          cfg: ResultBagConfig, diagnostics_name: str, until_ns: int | None) -> None:
     """Every message in time order: the session's, the estimates', the recorded ones."""
     ts = bag.typestore
     live = {topic for topic, _, _, _ in recorded}
+    stop = None if until_ns is None else int(until_ns) + 1  # rosbags' stop is exclusive
     # Ties: the session's scan first, then what was estimated from it.
     events: Iterator[tuple[int, int, Any]] = heapq.merge(
-        ((stamp, 0, (topic, msgtype, raw)) for topic, msgtype, stamp, raw in session.raw_messages([TOPIC_RADAR, TOPIC_GT])),
+        ((stamp, 0, (topic, msgtype, raw))
+         for topic, msgtype, stamp, raw in session.raw_messages([TOPIC_RADAR, TOPIC_GT], stop_ns=stop)),
         ((e.stamp_ns, 1, e) for e in estimates),
         ((stamp, 2, (topic, msgtype, raw)) for topic, msgtype, stamp, raw in sorted(recorded, key=lambda m: m[2])),
         key=lambda ev: (ev[0], ev[1]))
