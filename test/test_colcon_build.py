@@ -37,6 +37,7 @@ def test_colcon_build_and_ros2_run_lookup(tmp_path, ros_env, processes):
     assert Path(module_file).is_relative_to(site), "the installed copy must be the one imported"
     assert Path(prefix) == prefix_dir
     assert (Path(share) / "package.xml").is_file() and (Path(share) / "config" / "tracker.yaml").is_file()
+    assert (Path(share) / "config" / "foxglove_results.json").is_file()  # the result bags' layout
     for exe in ("tracker", "map_server", "global_localizer", "player", "rll"):
         path = Path(prefix) / "lib" / "radar_lidar_loc" / exe
         assert path.is_file() and os.access(path, os.X_OK), f"{path} missing or not executable"
