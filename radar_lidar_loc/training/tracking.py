@@ -278,11 +278,11 @@ def train(net: TrackingNet, train_set: PairSet, val_set: PairSet, cfg: TrackingT
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
             opt.step()
-            history["step_loss"].append(float(loss))
-            history["step_l1"].append(float(l1))
-            history["step_l2"].append(float(l2))
+            history["step_loss"].append(loss.item())
+            history["step_l1"].append(l1.item())
+            history["step_l2"].append(l2.item())
             if bar is not None:
-                bar.set_postfix(loss=f"{float(loss):.3f}")
+                bar.set_postfix(loss=f"{loss.item():.3f}")
                 bar.update(1)
         if bar is not None:
             bar.close()
