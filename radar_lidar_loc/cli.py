@@ -15,7 +15,7 @@ from radar_lidar_loc.errors import RllError
 # (command words, module under radar_lidar_loc.commands, one-line help)
 COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("simulate",), "simulate", "simulate a map drive and a query drive of a procedural town as session bags"),
-    (("build-map",), "build_map", "build a map store from a session's lidar and poses"),
+    (("build-map",), "build_map", "build a map store from sessions' lidar and poses (drives merge; --add extends)"),
     (("train", "place-recognition"), "train_place_recognition", "train the shared-embedding place recognizer"),
     (("train", "tracking"), "train_tracking", "train the shared-embedding tracking network"),
     (("eval", "place-recognition"), "eval_place_recognition", "Recall@1 of Scan Context and the shared embedding"),

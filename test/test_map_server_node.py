@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import random
+import signal
 import subprocess
 import sys
 import time
@@ -101,6 +102,7 @@ def test_map_server_serves_map_and_local_windows_and_evicts(tmp_path, env, proce
         i, j = np.mgrid[0:100, 0:120]
         want = field_value(-50.0 + (j + 0.5), -40.0 + (i + 0.5)) * 100
         assert np.abs(g - want).max() <= 6  # 4 x 4 max-pooled 0.25 m field at 1 m
+        assert c.spin_until(lambda: (m / "full_map_1m_2048.npz").is_file(), 5)  # cached for the next start
 
         # Keep requesting until the server's subscription has matched and answered.
         assert c.spin_until(lambda: (c.request(0.0, 0.0), c.locals)[1], 20), "no /map/local"
@@ -166,6 +168,30 @@ def test_corrupt_tile_while_running_is_unknown_and_named(tmp_path, env, processe
     server.terminate()
     out, _ = server.communicate(timeout=20)
     assert "map tile 'x2_y2'" in out and "truncated" in out
+
+
+def test_map_is_bounded_and_read_from_its_cache_at_the_next_start(tmp_path, env, processes):
+    """/map keeps within full_map_max_cells (120 m at 1 m asked, 40 cells allowed: 5 m cells), is
+    built between requests at the first start and read from the store's cache at the next."""
+    m = write_field_map(tmp_path / "map")  # 12 x 10 tiles of 10 m
+
+    def start_and_check(how: str) -> None:
+        server = _start(processes, env, m, full_map_max_cells=40, window_size_m=15.0, window_resolution_m=0.5)
+        c = Client()
+        try:
+            assert c.spin_until(lambda: c.maps, 30), "no /map"
+            full = c.maps[-1]
+            assert (full.info.width, full.info.height, full.info.resolution) == (24, 20, 5.0)
+            assert (_grid(full) >= 0).all() and (m / "full_map_1m_40.npz").is_file()
+            assert c.spin_until(lambda: (c.request(0.0, 0.0), c.locals)[1], 20), "no /map/local"
+            assert c.spin_until(lambda: c.diags and c.diags[-1].get("full_map", "").startswith(how), 5)
+        finally:
+            c.close()
+        server.send_signal(signal.SIGINT)
+        server.wait(timeout=20)
+
+    start_and_check("built from 120 tiles")
+    start_and_check("cache")
 
 
 @pytest.mark.parametrize("map_dir, needle", [("does/not/exist", "does not exist"), ("", "map_dir")])

@@ -201,3 +201,111 @@ def test_window_latency_256_at_half_metre(field_map, record_property):
     record_property("window_median_ms", median_ms)
     print(f"window() 256x256 @ 0.5 m median {median_ms:.2f} ms")
     assert median_ms < 10.0  # generous for a loaded shared machine; measured ~1 ms
+
+
+def _tile_max_pool(store: MapStore, block_m: float) -> tuple[np.ndarray, float, float]:
+    """The whole map max-pooled over `block_m` squares from its min corner, in percent (rows along
+    +y from min_y), -1 where no tile is: what a bounded `full_map` must give, made the slow way."""
+    min_x, min_y, max_x, max_y = store.bounds()
+    h, w = math.ceil((max_y - min_y) / block_m - 1e-9), math.ceil((max_x - min_x) / block_m - 1e-9)
+    out = np.full((h, w), -1, np.int16)
+    s = store.grid.tile_px
+    for tid in store.tile_ids:
+        i, j = (int(v) for v in tid[1:].split("_y"))
+        img = store.tile(tid)[::-1]  # rows along +y
+        for r in range(s):
+            y = j * TILE_M + (r + 0.5) * RES
+            row = int((y - min_y) // block_m)
+            xs = i * TILE_M + (np.arange(s) + 0.5) * RES
+            cols = ((xs - min_x) // block_m).astype(int)
+            np.maximum.at(out[row], cols, np.rint(img[r].astype(np.float32) * 100 / 255).astype(np.int16))
+    return out, min_x, min_y
+
+
+@pytest.mark.parametrize("max_cells, cell_m, shape", [(40, 5.0, (20, 24)), (5, 30.0, (4, 4))])
+def test_full_map_stays_within_max_cells_and_max_pools(field_map, max_cells, cell_m, shape):
+    """A map wider than max_cells at the asked resolution gets coarser cells: ones that divide the
+    tile's pixels (12 tiles a side, 40 cells: 2 cells of 5 m per 10 m tile), or whole tiles per
+    cell (5 cells: 3 x 3 tiles each); each the max over its area, as the finer /map is."""
+    store = MapStore(field_map)
+    assert store.full_map(1.0).data.shape == (100, 120)  # within the default bound: unchanged
+    full = store.full_map(1.0, max_cells=max_cells)
+    assert max(full.data.shape) <= max_cells and full.data.shape == shape
+    assert full.resolution_m == cell_m and (full.origin_x, full.origin_y) == (-50.0, -40.0)
+    want, _, _ = _tile_max_pool(store, cell_m)
+    assert np.array_equal(full.data, want[:shape[0], :shape[1]].astype(np.int8))
+
+
+def test_full_map_in_steps_and_from_its_cache(tmp_path, field_map):
+    import shutil
+
+    from radar_lidar_loc.mapping.store import FullMapJob
+
+    m = tmp_path / "m"
+    shutil.copytree(field_map, m)
+    store = MapStore(m)
+    whole = store.full_map(1.0, 64)
+    job = FullMapJob(store, 1.0, 64)
+    steps = 0
+    while not job.step(0.0):  # one tile a step
+        steps += 1
+    assert steps == len(store) - 1 and np.array_equal(job.result().data, whole.data)
+    assert not list(m.glob("full_map_*"))  # no cache unless asked for
+    built = store.full_map(1.0, 64, cache=True)
+    path = store.full_map_cache_path(1.0, 64)
+    assert path.name == "full_map_1m_64.npz" and path.is_file()
+    again = MapStore(m).load_full_map_cache(1.0, 64)
+    assert again is not None and np.array_equal(again.data, built.data)
+    assert (again.origin_x, again.origin_y, again.resolution_m) == (built.origin_x, built.origin_y, built.resolution_m)
+    assert MapStore(m).load_full_map_cache(1.0, 2048) is None  # another size: not this cache
+    # A changed map.yaml (here a tile dropped from the list) invalidates it.
+    meta = yaml.safe_load((m / "map.yaml").read_text())
+    meta["tiles"] = meta["tiles"][1:]
+    (m / "map.yaml").write_text(yaml.safe_dump(meta))
+    changed = MapStore(m)
+    assert changed.load_full_map_cache(1.0, 64) is None
+    assert (changed.full_map(1.0, 64, cache=True).data == -1).sum() > (built.data == -1).sum()
+
+
+def test_tile_index_lookup_and_listing(field_map):
+    """The packed, sorted tile index finds every listed tile (negative indices too) and nothing else;
+    `meta["tiles"]` still reads as map.yaml's list."""
+    store = MapStore(field_map)
+    listed = yaml.safe_load((field_map / "map.yaml").read_text())["tiles"]
+    assert len(store) == len(listed) == 120
+    assert sorted(store.tile_ids) == sorted(t["id"] for t in listed)
+    assert sorted(store.meta["tiles"], key=lambda t: t["id"]) == sorted(listed, key=lambda t: t["id"])
+    for i in range(-7, 9):
+        for j in range(-6, 8):
+            inside = -5 <= i < 7 and -4 <= j < 6
+            assert store.has_tile(tile_id(i, j)) == inside
+    assert not store.has_tile("not_a_tile")
+    assert store.bounds() == (-50.0, -40.0, 70.0, 60.0)
+
+
+def test_tile_list_read_fast_or_as_yaml_alike(tmp_path, field_map):
+    """map.yaml as the builder writes it (tile list last, read without YAML nodes) and the same
+    content in any other YAML layout open to the same store; a malformed list is refused either way."""
+    import shutil
+
+    other = tmp_path / "other"
+    shutil.copytree(field_map, other)
+    meta = yaml.safe_load((field_map / "map.yaml").read_text())
+    (other / "map.yaml").write_text(yaml.safe_dump(meta, sort_keys=True, default_flow_style=True))
+    fast, slow = MapStore(field_map), MapStore(other)
+    assert fast.tile_ids == slow.tile_ids and fast.bounds() == slow.bounds()
+    assert {k: v for k, v in fast.meta.items() if k != "tiles"} == {k: v for k, v in slow.meta.items() if k != "tiles"}
+    assert list(fast.meta["tiles"]) == list(slow.meta["tiles"])
+    text = (field_map / "map.yaml").read_text()
+    from radar_lidar_loc.mapping.store import _read_tile_rows
+
+    assert _read_tile_rows(text.encode()) is not None  # the writer's layout: read without YAML nodes
+    assert _read_tile_rows((other / "map.yaml").read_bytes()) is None
+    bad = tmp_path / "bad"
+    shutil.copytree(field_map, bad)
+    for broken, match in [(text.replace("- id: x0_y0\n  min_x: 0.0", "- id: x0_y0\n  min_x: 10.0"), "x0_y0"),
+                          (text.replace("- id: x1_y2\n", "- id: x01_y2\n"), "x01_y2"),
+                          (text + "- id: x0_y0\n  min_x: 0.0\n  min_y: 0.0\n", "listed twice")]:
+        (bad / "map.yaml").write_text(broken)
+        with pytest.raises(BadMapError, match=match):
+            MapStore(bad)

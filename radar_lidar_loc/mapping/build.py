@@ -31,7 +31,7 @@ from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.lidar import HeightBand
 from radar_lidar_loc.mapping.keyframes import KeyframeWriter, RadarBuffer, RadarImage
-from radar_lidar_loc.mapping.metadata import map_metadata, write_map_yaml
+from radar_lidar_loc.mapping.metadata import map_metadata, session_entry, trajectory_fingerprint, write_map_yaml
 from radar_lidar_loc.mapping.raster import TileAccumulator
 from radar_lidar_loc.mapping.submaps import SubmapConfig, keyframe_submaps
 from radar_lidar_loc.mapping.tiles import TileGrid
@@ -83,6 +83,7 @@ class BuildReport:
     peak_resident_tiles: int = 0
     tile_reloads: int = 0
     radar_keyframes: bool = False
+    peak_rss_mb: float = 0.0  # the building process's peak resident memory (all it did so far)
 
     @property
     def scans_per_s(self) -> float:
@@ -192,6 +193,13 @@ def _session_stream(session, trajectory: tuple[np.ndarray, np.ndarray],
             except BadInputError as exc:
                 raise BadInputError(f"session {session.path}: radar message at {stamp} ns: {exc}") from exc
             yield RadarImage(stamp, scan.to_ring_sector(sub.rings, sub.sectors, sub.max_range_m))
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far (MB; Linux reports ru_maxrss in KiB)."""
+    import resource
+
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
 
 
 def _num(d: dict, key: str, default: float | None) -> float | None:
@@ -305,6 +313,7 @@ def build_map_from_frames(frames: Iterable[LidarSweep | RadarImage], out_dir: st
         report.peak_resident_tiles = tiles.peak_resident
         report.tile_reloads = tiles.reloads
         report.radar_keyframes = radar.used > 0
+        fingerprint = trajectory_fingerprint(*trajectory) if trajectory is not None else None
         meta = map_metadata(
             TileGrid(config.resolution_m, config.tile_size_m), written, config.saturation_hits,
             height_band={
@@ -318,8 +327,11 @@ def build_map_from_frames(frames: Iterable[LidarSweep | RadarImage], out_dir: st
             keyframes={"dir": "keyframes", "spacing_m": float(config.keyframe_spacing_m), "count": report.keyframes,
                        **asdict(sub), "radar": report.radar_keyframes,
                        "frame": "base_link of the keyframe pose (ring x sector convention of docs/internal-api.md)"},
+            sessions=[session_entry(source or {}, fingerprint, 0, report.keyframes, report.frames, report.distance_m,
+                                    report.radar_keyframes, lidar_height_m, radar_height_m)],
         )
         report.seconds = time.perf_counter() - t0
+        report.peak_rss_mb = peak_rss_mb()
         write_map_yaml(tmp, meta)
         report.bytes_on_disk = sum(p.stat().st_size for p in tmp.rglob("*") if p.is_file())
         rep = {k: v for k, v in asdict(report).items()}

@@ -43,6 +43,22 @@ class KeyframeWriter:
             self._raw[name].write(a.tobytes())
         self.ids.append(int(kid))
 
+    def add_rows(self, ids: np.ndarray, pose_rows: list[list[str]], occupancy: np.ndarray, max_height: np.ndarray,
+                 radar: np.ndarray) -> None:
+        """Several keyframes at once (a merge copying another store's): ids (n,), their poses.csv
+        rows' x, y, yaw as written there (text, copied unchanged), three (n, rings, sectors) arrays."""
+        n = len(ids)
+        if len(pose_rows) != n:
+            raise ValueError(f"{n} keyframe ids but {len(pose_rows)} pose rows")
+        for kid, row in zip(ids, pose_rows, strict=True):
+            self._csv.writerow([int(kid), *row])
+        for name, arr in zip(ARRAYS, (occupancy, max_height, radar), strict=True):
+            a = np.ascontiguousarray(arr, dtype="<f4")
+            if a.shape != (n, *self.shape):
+                raise ValueError(f"keyframe {name} rows have shape {a.shape}, expected {(n, *self.shape)}")
+            self._raw[name].write(a.tobytes())
+        self.ids.extend(int(k) for k in ids)
+
     def close(self) -> int:
         """Write `ring_sector.npz` and remove the scratch files; returns the number of keyframes."""
         self._csv_fh.close()

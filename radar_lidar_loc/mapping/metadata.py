@@ -18,8 +18,12 @@ PIXEL_CONVENTION = (
 
 
 def map_metadata(grid: TileGrid, tiles: list[tuple[int, int]], saturation_hits: int, height_band: dict,
-                 source: dict, keyframes: dict) -> dict:
-    """The `map.yaml` mapping for tiles at grid indices `tiles` (sorted in the output)."""
+                 source: dict, keyframes: dict, sessions: list[dict] | None = None) -> dict:
+    """The `map.yaml` mapping for tiles at grid indices `tiles` (sorted in the output).
+
+    `sessions`: the drives the map holds (`session_entry`, in the order they were added); left
+    out of the file when None (a synthetic store that no drive made).
+    """
     tiles = sorted(tiles)
     size = grid.tile_size_m
     if tiles:
@@ -44,10 +48,48 @@ def map_metadata(grid: TileGrid, tiles: list[tuple[int, int]], saturation_hits: 
         "height_band": height_band,
         "source_session": source,
         "keyframes": keyframes,
+        **({"sessions": sessions} if sessions is not None else {}),
         "bounds": bounds,
         "tiles": [{"id": tile_id(i, j), "min_x": float(i * size), "min_y": float(j * size)} for i, j in tiles],
     }
 
 
+def session_entry(source: dict, fingerprint: str | None, first_keyframe_id: int, keyframes: int, frames: int,
+                  distance_m: float, radar_keyframes: bool, lidar_height_m: float, radar_height_m: float) -> dict:
+    """One drive of `map.yaml`'s `sessions` list (docs/contracts.md §2)."""
+    return {
+        "fingerprint": fingerprint,
+        "path": source.get("path"),
+        "provenance": source.get("provenance"),
+        "keyframes": {"first_id": int(first_keyframe_id), "count": int(keyframes)},
+        "frames": int(frames),
+        "distance_m": round(float(distance_m), 3),
+        "radar_keyframes": bool(radar_keyframes),
+        "lidar_height_m": float(lidar_height_m),
+        "radar_height_m": float(radar_height_m),
+    }
+
+
+def trajectory_fingerprint(stamps_ns, poses) -> str:
+    """A drive's identity in a map store: the first 16 hex digits of the SHA-256 of its ground
+    truth (stamps int64 ns, then poses (N, 3) float64, little-endian). The same drive gives the
+    same fingerprint wherever its bag lies and whatever its storage (mcap, sqlite3)."""
+    import hashlib
+
+    import numpy as np
+
+    h = hashlib.sha256(np.ascontiguousarray(stamps_ns, dtype="<i8").tobytes())
+    h.update(np.ascontiguousarray(poses, dtype="<f8").tobytes())
+    return h.hexdigest()[:16]
+
+
+class _Dumper(getattr(yaml, "CSafeDumper", yaml.SafeDumper)):  # type: ignore[misc]
+    """libyaml's safe dumper where PyYAML has it (a 1000 km map lists tens of thousands of tiles),
+    writing a value met twice (a session's provenance) in full rather than as a YAML alias."""
+
+    def ignore_aliases(self, data) -> bool:
+        return True
+
+
 def write_map_yaml(out_dir: Path, meta: dict) -> None:
-    (Path(out_dir) / "map.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
+    (Path(out_dir) / "map.yaml").write_text(yaml.dump(meta, Dumper=_Dumper, sort_keys=False))

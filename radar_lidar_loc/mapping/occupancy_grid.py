@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from radar_lidar_loc.errors import BadInputError
-from radar_lidar_loc.mapping.store import GridWindow
+from radar_lidar_loc.mapping.store import FULL_MAP_MAX_CELLS, GridWindow
 
 # 300 m: the tracker's matches read 62 m around the radar, plus room to drive before the next
 # window. 0.25 m: the map store's own cells, so the tracker sees the same map as from map_dir.
@@ -24,8 +24,11 @@ LOCAL_WINDOW_SIZE_M = 300.0
 LOCAL_WINDOW_RESOLUTION_M = 0.25
 # A new /map/local once the centre moved this far from the last window's centre (m).
 LOCAL_UPDATE_DISTANCE_M = 20.0
-# /map: the whole map at this resolution (m per cell).
+# /map: the whole map at this resolution (m per cell), coarser where it would have more than
+# FULL_MAP_MAX_CELLS (2048) cells a side (`MapStore.full_map`).
 FULL_MAP_RESOLUTION_M = 1.0
+__all__ = ["FULL_MAP_MAX_CELLS", "FULL_MAP_RESOLUTION_M", "LOCAL_UPDATE_DISTANCE_M", "LOCAL_WINDOW_RESOLUTION_M",
+           "LOCAL_WINDOW_SIZE_M", "local_window_due", "occupancy_grid_msg"]
 
 
 def local_window_due(last_centre: tuple[float, float] | None, x: float, y: float, update_distance_m: float) -> bool:

@@ -15,10 +15,14 @@ and keyframe access, which share the validated metadata and the LRU cache.
 from __future__ import annotations
 
 import csv
+import hashlib
 import math
+import os
+import re
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,9 +31,12 @@ import numpy as np
 import yaml
 
 from radar_lidar_loc.errors import BadInputError, BadMapError
-from radar_lidar_loc.mapping.tiles import ENCODING_NAME, TileGrid, parse_tile_id, read_tile_png
+from radar_lidar_loc.mapping.tiles import ENCODING_NAME, TileGrid, parse_tile_id, read_tile_png, tile_id
 
 FORMAT_VERSION = 1
+# `full_map` keeps the whole-map grid within this many cells per side (a 2048 x 2048 /map is 4 MiB,
+# 2 km of map at 1 m; a larger map gets coarser cells, so /map stays bounded however big the map).
+FULL_MAP_MAX_CELLS = 2048
 REQUIRED_FIELDS = ("format_version", "frame", "resolution_m", "tile_size_m", "tiles", "height_band",
                    "occupancy_encoding", "pixel_convention", "source_session", "keyframes")
 BAD_TILE_POLICIES = ("raise", "unknown")
@@ -103,27 +110,38 @@ class MapStore:
             raise BadInputError(f"bad_tiles must be one of {BAD_TILE_POLICIES}, got '{bad_tiles}'")
         self.cache_tiles = int(cache_tiles)
         self.bad_tile_policy = bad_tiles
-        self.meta = _load_metadata(self.path)
+        self.meta, self.meta_sha, ij, mins = _load_metadata(self.path)
         self.grid = TileGrid(float(self.meta["resolution_m"]), float(self.meta["tile_size_m"]))
-        self._index: dict[tuple[int, int], str] = {}
-        for entry in self.meta["tiles"]:
-            tid = str(entry["id"])
-            ij = parse_tile_id(tid)
-            exp = (ij[0] * self.grid.tile_size_m, ij[1] * self.grid.tile_size_m)
-            got = (float(entry["min_x"]), float(entry["min_y"]))
-            if abs(got[0] - exp[0]) > 1e-6 or abs(got[1] - exp[1]) > 1e-6:
-                raise BadMapError(f"{self.path / 'map.yaml'}: tile '{tid}' has min_x, min_y {got}, but its id "
-                                  f"puts it at {exp} on the {self.grid.tile_size_m} m grid: corrupt tile list")
-            if ij in self._index:
-                raise BadMapError(f"{self.path / 'map.yaml'}: tile '{tid}' is listed twice")
-            self._index[ij] = tid
-        present = {p.name for p in (self.path / "tiles").glob("*.png")} if (self.path / "tiles").is_dir() else set()
-        missing = [tid for tid in self._index.values() if f"{tid}.png" not in present]
+        # The tile index: (i, j) packed into one int64 per tile, sorted, looked up by bisection.
+        # A dict of tuples and id strings would cost ~250 bytes a tile (10 MB at 1000 km); this is 8.
+        t = self.grid.tile_size_m
+        off = np.flatnonzero((np.abs(mins - ij * t) > 1e-6).any(axis=1))
+        if len(off):
+            n = int(off[0])
+            raise BadMapError(f"{self.path / 'map.yaml'}: tile '{tile_id(*ij[n])}' has min_x, min_y "
+                              f"{tuple(float(v) for v in mins[n])}, but its id puts it at {tuple(float(v) for v in ij[n] * t)} "
+                              f"on the {t} m grid: corrupt tile list")
+        del mins
+        keys = _pack(ij[:, 0], ij[:, 1])
+        order = np.argsort(keys, kind="stable")
+        self._keys = keys[order]
+        self._ij = ij[order]
+        if len(keys) and (dup := np.flatnonzero(self._keys[1:] == self._keys[:-1])).size:
+            raise BadMapError(f"{self.path / 'map.yaml'}: tile '{tile_id(*self._ij[dup[0]])}' is listed twice")
+        # map.yaml's list as the index gives it (its dicts would be most of a large map's memory).
+        self.meta["tiles"] = _TileList(self)
+        present = {p.name for p in os.scandir(self.path / "tiles")} if (self.path / "tiles").is_dir() else set()
+        missing = [tid for tid in self.tile_ids if f"{tid}.png" not in present]
+        del present
         if missing:
             more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
             raise BadMapError(f"map {self.path}: tile file(s) missing from tiles/: {', '.join(missing[:3])}{more}; "
                               "the map is incomplete, rebuild it with rll build-map")
-        self._ids = set(self._index.values())
+        if len(self._ij):
+            lo, hi = self._ij.min(axis=0), self._ij.max(axis=0)
+            self._bounds = (float(lo[0] * t), float(lo[1] * t), float((hi[0] + 1) * t), float((hi[1] + 1) * t))
+        else:
+            self._bounds = (0.0, 0.0, 0.0, 0.0)
         self._cache: OrderedDict[str, list[np.ndarray]] = OrderedDict()
         self._lock = threading.Lock()
         self.stats = CacheStats()
@@ -133,7 +151,26 @@ class MapStore:
     # ------------------------------------------------------------------ metadata
     @property
     def tile_ids(self) -> list[str]:
-        return list(self._index.values())
+        """Every tile's id, in (i, j) order."""
+        return [tile_id(int(i), int(j)) for i, j in self._ij]
+
+    def __len__(self) -> int:
+        """The number of tiles."""
+        return len(self._keys)
+
+    def has_tile(self, tid: str) -> bool:
+        try:
+            return self._lookup(*parse_tile_id(tid)) is not None
+        except BadMapError:
+            return False
+
+    def _lookup(self, i: int, j: int) -> str | None:
+        """The id of tile (i, j), or None where the map has none (a bisection of the sorted index)."""
+        key = (int(i) << 32) + (int(j) + (1 << 31))
+        k = int(np.searchsorted(self._keys, key))
+        if k < len(self._keys) and int(self._keys[k]) == key:
+            return tile_id(i, j)
+        return None
 
     @property
     def resident_tiles(self) -> int:
@@ -147,12 +184,7 @@ class MapStore:
 
     def bounds(self) -> tuple[float, float, float, float]:
         """(min_x, min_y, max_x, max_y) of the tiles, map frame, metres."""
-        if not self._index:
-            return (0.0, 0.0, 0.0, 0.0)
-        ii = [ij[0] for ij in self._index]
-        jj = [ij[1] for ij in self._index]
-        t = self.grid.tile_size_m
-        return (min(ii) * t, min(jj) * t, (max(ii) + 1) * t, (max(jj) + 1) * t)
+        return self._bounds
 
     def tile_path(self, tid: str) -> Path:
         return self.path / "tiles" / f"{tid}.png"
@@ -199,7 +231,7 @@ class MapStore:
 
     def tile(self, tid: str) -> np.ndarray:
         """Tile `tid` as (S, S) uint8 (north-up, see `tiles.py`), loaded through the cache."""
-        if tid not in self._ids:
+        if not self.has_tile(tid):
             raise BadInputError(f"tile '{tid}' is not in map {self.path}")
         levels = self._levels(tid, 0, "raise")
         assert levels is not None  # the "raise" policy raises instead of returning None
@@ -240,7 +272,7 @@ class MapStore:
         bad: list[str] = []
         for i in range(math.floor(k0 / sl), math.floor((k1 - 1) / sl) + 1):
             for b in range(math.floor(l0 / sl), math.floor((l1 - 1) / sl) + 1):
-                tid = self._index.get((i, -b - 1))
+                tid = self._lookup(i, -b - 1)
                 if tid is None:
                     continue
                 levels = self._levels(tid, level, policy)
@@ -314,42 +346,66 @@ class MapStore:
         values, mask, bad = self._sample(affine, n, n, res, on_bad_tile)
         return GridWindow(_to_occupancy(values, mask), ox, oy, res, bad)
 
-    def full_map(self, resolution_m: float = 1.0) -> GridWindow:
+    def full_map(self, resolution_m: float = 1.0, max_cells: int = FULL_MAP_MAX_CELLS,
+                 cache: bool = False) -> GridWindow:
         """The whole map, max-pooled to ~`resolution_m`, as an OccupancyGrid-ready `GridWindow`.
 
-        The resolution is rounded so that a whole number of cells fits a tile. Tiles are read one
-        at a time without entering the cache (so a window's working set is not evicted);
-        unreadable tiles are -1 and listed in `bad_tiles` (and `self.bad_tiles`).
+        The resolution is rounded so that a whole number of cells fits a tile, and coarsened so
+        that neither side has more than `max_cells` cells (then to a cell that divides the tile's
+        pixels, or to a whole number of tiles per cell): the grid's size is bounded whatever the
+        map's. Tiles are read one at a time without entering the cache (so a window's working set
+        is not evicted); unreadable tiles are -1 and listed in `bad_tiles` (and `self.bad_tiles`).
+        It reads every tile: `FullMapJob` does the same in steps. With `cache`, the grid is read
+        from, or written to, the store's `full_map_<res>m_<cells>.npz` (docs/contracts.md §2).
         """
-        if not resolution_m > 0:
-            raise BadInputError(f"full map resolution must be positive, got {resolution_m}")
-        per_tile = max(1, int(round(self.grid.tile_size_m / resolution_m)))
-        per_tile = min(per_tile, self.grid.tile_px)
-        res = self.grid.tile_size_m / per_tile
-        min_x, min_y, max_x, max_y = self.bounds()
-        ni = int(round((max_x - min_x) / self.grid.tile_size_m))
-        nj = int(round((max_y - min_y) / self.grid.tile_size_m))
-        i0 = int(round(min_x / self.grid.tile_size_m))
-        j0 = int(round(min_y / self.grid.tile_size_m))
-        out = np.full((nj * per_tile, ni * per_tile), -1, dtype=np.int8)
-        bad: list[str] = []
-        for (i, j), tid in self._index.items():
-            with self._lock:
-                cached = self._cache.get(tid)
-            try:
-                img = cached[0] if cached is not None else read_tile_png(self.tile_path(tid), tid, self.grid.tile_px)
-            except BadMapError as exc:
-                with self._lock:
-                    self.bad_tiles[tid] = str(exc)
-                bad.append(tid)
-                continue
-            f = self.grid.tile_px // per_tile
-            small = (_max_pool(img, f) if f * per_tile == self.grid.tile_px
-                     else cv2.resize(img, (per_tile, per_tile), interpolation=cv2.INTER_AREA))
-            occ = np.rint(small.astype(np.float32) * (100.0 / 255.0)).astype(np.int8)
-            r0, c0 = (j - j0) * per_tile, (i - i0) * per_tile
-            out[r0:r0 + per_tile, c0:c0 + per_tile] = occ[::-1]  # north-up tile -> rows from min_y
-        return GridWindow(out, min_x, min_y, res, bad)
+        if cache:
+            cached = self.load_full_map_cache(resolution_m, max_cells)
+            if cached is not None:
+                return cached
+        job = FullMapJob(self, resolution_m, max_cells)
+        job.step()
+        grid = job.result()
+        if cache:
+            self.save_full_map_cache(grid, resolution_m, max_cells)
+        return grid
+
+    def full_map_cache_path(self, resolution_m: float, max_cells: int) -> Path:
+        return self.path / f"full_map_{float(resolution_m):g}m_{int(max_cells)}.npz"
+
+    def load_full_map_cache(self, resolution_m: float, max_cells: int) -> GridWindow | None:
+        """The cached `full_map(resolution_m, max_cells)` if present, readable and made from this
+        `map.yaml` (its hash), else None."""
+        path = self.full_map_cache_path(resolution_m, max_cells)
+        if not path.is_file():
+            return None
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if str(z["source_sha"]) != self.meta_sha:
+                    return None
+                data = z["data"]
+                origin = z["origin"].astype(np.float64)
+                res = float(z["resolution_m"])
+        except (OSError, KeyError, ValueError):
+            return None  # unreadable or of another layout: rebuilt and rewritten
+        if data.dtype != np.int8 or data.ndim != 2 or origin.shape != (2,):
+            return None
+        return GridWindow(data, float(origin[0]), float(origin[1]), res, [])
+
+    def save_full_map_cache(self, grid: GridWindow, resolution_m: float, max_cells: int) -> Path | None:
+        """Write `grid` as the store's full-map cache; None (nothing written) when the grid holds
+        unreadable tiles (they are to be reported again) or the map directory is read-only."""
+        from radar_lidar_loc.atomic_files import atomic_path
+
+        if grid.bad_tiles:
+            return None
+        path = self.full_map_cache_path(resolution_m, max_cells)
+        try:
+            with atomic_path(path) as tmp:
+                np.savez_compressed(tmp, data=grid.data, origin=np.array([grid.origin_x, grid.origin_y]),
+                                    resolution_m=np.array(grid.resolution_m), source_sha=np.array(self.meta_sha))
+        except OSError:
+            return None
+        return path
 
     # ------------------------------------------------------------------ keyframes
     def keyframe_data(self) -> KeyframeData:
@@ -388,6 +444,118 @@ class MapStore:
         return kd.ids, kd.poses, kd.occupancy
 
 
+class FullMapJob:
+    """`MapStore.full_map` built in steps, so a server can answer requests in between.
+
+    `step(budget_s)` reads tiles (in index order, one at a time) until `budget_s` seconds have
+    passed (at least one tile; all of them without a budget) and says whether all are done;
+    `result()` is the grid once they are. Memory: the output grid (at most `max_cells` squared)
+    and one tile.
+    """
+
+    def __init__(self, store: MapStore, resolution_m: float = 1.0, max_cells: int = FULL_MAP_MAX_CELLS) -> None:
+        if not resolution_m > 0:
+            raise BadInputError(f"full map resolution must be positive, got {resolution_m}")
+        if int(max_cells) < 1:
+            raise BadInputError(f"full map max_cells must be >= 1, got {max_cells}")
+        self.store = store
+        g = store.grid
+        t, s = g.tile_size_m, g.tile_px
+        min_x, min_y, max_x, max_y = store.bounds()
+        ni = int(round((max_x - min_x) / t))
+        nj = int(round((max_y - min_y) / t))
+        self.i0, self.j0 = int(round(min_x / t)), int(round(min_y / t))
+        side = max(ni, nj, 1)
+        # Tiles per cell: what the resolution asks for, more where the grid would exceed max_cells.
+        self.tiles_per_cell = max(int(round(resolution_m / t)) if resolution_m >= t else 1,
+                                  math.ceil(side / int(max_cells)))
+        if self.tiles_per_cell > 1:
+            m = self.tiles_per_cell
+            self.per_tile = 0
+            res = t * m
+            shape = (math.ceil(nj / m), math.ceil(ni / m))
+        else:
+            per_tile = min(max(1, int(round(t / resolution_m))), s)
+            cap = int(max_cells) // side
+            if per_tile > cap:  # coarser cells that divide the tile (max-pooled), within the cap
+                per_tile = max(d for d in range(1, cap + 1) if s % d == 0)
+            self.per_tile = per_tile
+            res = t / per_tile
+            shape = (nj * per_tile, ni * per_tile)
+        self.grid = GridWindow(np.full(shape, -1, dtype=np.int8), min_x, min_y, res, [])
+        self._next = 0
+        self.seconds = 0.0
+
+    @property
+    def done(self) -> bool:
+        return self._next >= len(self.store._ij)
+
+    @property
+    def tiles_done(self) -> int:
+        return self._next
+
+    def step(self, budget_s: float = math.inf) -> bool:
+        t0 = time.perf_counter()
+        st, out = self.store, self.grid.data
+        s = st.grid.tile_px
+        while not self.done:
+            i, j = (int(v) for v in st._ij[self._next])
+            self._next += 1
+            tid = tile_id(i, j)
+            with st._lock:
+                cached = st._cache.get(tid)
+            try:
+                img = cached[0] if cached is not None else read_tile_png(st.tile_path(tid), tid, s)
+            except BadMapError as exc:
+                with st._lock:
+                    st.bad_tiles[tid] = str(exc)
+                self.grid.bad_tiles.append(tid)
+            else:
+                if self.per_tile:
+                    p = self.per_tile
+                    small = (_max_pool(img, s // p) if (s // p) * p == s
+                             else cv2.resize(img, (p, p), interpolation=cv2.INTER_AREA))
+                    occ = np.rint(small.astype(np.float32) * (100.0 / 255.0)).astype(np.int8)
+                    r0, c0 = (j - self.j0) * p, (i - self.i0) * p
+                    out[r0:r0 + p, c0:c0 + p] = occ[::-1]  # north-up tile -> rows from min_y
+                else:
+                    m = self.tiles_per_cell
+                    r, c = (j - self.j0) // m, (i - self.i0) // m
+                    out[r, c] = max(int(out[r, c]), int(round(int(img.max()) * 100.0 / 255.0)))
+            if time.perf_counter() - t0 >= budget_s:
+                break
+        self.seconds += time.perf_counter() - t0
+        return self.done
+
+    def result(self) -> GridWindow:
+        if not self.done:
+            raise RuntimeError(f"full map not finished: {self._next} of {len(self.store._ij)} tiles read")
+        return self.grid
+
+
+class _TileList(Sequence):
+    """`meta["tiles"]` of an open store: the `{id, min_x, min_y}` entries made on demand from the
+    tile index (a 1000 km map would otherwise keep ~26 000 dicts in memory)."""
+
+    def __init__(self, store: MapStore) -> None:
+        self._ij = store._ij
+        self._t = store.grid.tile_size_m
+
+    def __len__(self) -> int:
+        return len(self._ij)
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[n] for n in range(*k.indices(len(self)))]
+        i, j = (int(v) for v in self._ij[k])
+        return {"id": tile_id(i, j), "min_x": float(i * self._t), "min_y": float(j * self._t)}
+
+
+def _pack(i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Tile (i, j) -> one int64 key, ordered as (i, j) (j offset into 32 bits)."""
+    return (np.asarray(i, dtype=np.int64) << 32) + (np.asarray(j, dtype=np.int64) + (1 << 31))
+
+
 def _max_pool(img: np.ndarray, f: int) -> np.ndarray:
     """(S, S) -> (S/f, S/f): max over f x f blocks (S divisible by f)."""
     if f == 1:
@@ -402,19 +570,65 @@ def _to_occupancy(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     return occ
 
 
-def _load_metadata(path: Path) -> dict:
-    """Read and validate `map.yaml`; `BadMapError` naming what is wrong."""
+# map.yaml's tile list as `write_map_yaml` writes it, the last key: read without building a YAML
+# node per value (26 000 tiles: 3 s and 100 MB with libyaml, 0.05 s this way). Any other layout
+# is read as YAML.
+_TILE_LIST = b"\ntiles:\n"
+_INT = rb"(-?(?:0|[1-9][0-9]*))"
+_FLOAT = rb"(-?[0-9]+\.[0-9]*(?:e[-+][0-9]+)?)"
+_TILE_ROW = re.compile(rb"- id: x" + _INT + rb"_y" + _INT + rb"\n  min_x: " + _FLOAT + rb"\n  min_y: " + _FLOAT + rb"\n")
+_TILE_ROW_FIXED = 30  # the characters of a row outside its four numbers
+
+
+def _read_tile_rows(raw: bytes) -> tuple[bytes, np.ndarray, np.ndarray] | None:
+    """(the YAML before the tile list, ij (N, 2) int64, min_x/min_y (N, 2) float64) when `raw` ends
+    with a tile list in the writer's layout, else None."""
+    k = raw.rfind(_TILE_LIST)
+    if k < 0:
+        return None
+    body = raw[k + len(_TILE_LIST):]
+    rows = _TILE_ROW.findall(body)
+    # Non-overlapping matches whose lengths add up to the body's cover all of it: nothing else is there.
+    if not rows or _TILE_ROW_FIXED * len(rows) + sum(len(g) for r in rows for g in r) != len(body):
+        return None
+    a = np.array(rows)
+    return raw[:k + 1], a[:, :2].astype(np.int64), a[:, 2:].astype(np.float64)
+
+
+def _yaml_load(raw: bytes, yml: Path):
+    try:
+        # libyaml's loader where PyYAML has it.
+        return yaml.load(raw, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+    except yaml.YAMLError as exc:
+        raise BadMapError(f"{yml} is not valid YAML: {exc}") from exc
+
+
+def _load_metadata(path: Path) -> tuple[dict, str, np.ndarray, np.ndarray]:
+    """Read and validate `map.yaml`; `BadMapError` naming what is wrong. -> (content without the
+    tile list, the first 16 hex digits of the file's SHA-256, the tiles' (i, j) (N, 2) int64 and
+    their min_x, min_y (N, 2) float64, in the file's order)."""
     if not path.is_dir():
         raise BadMapError(f"map directory {path} does not exist; build one with rll build-map SESSION --out {path}")
     yml = path / "map.yaml"
     if not yml.is_file():
         raise BadMapError(f"{yml} is missing: {path} is not a map store (or its build did not finish)")
-    try:
-        meta = yaml.safe_load(yml.read_text())
-    except yaml.YAMLError as exc:
-        raise BadMapError(f"{yml} is not valid YAML: {exc}") from exc
+    raw = yml.read_bytes()
+    fast = _read_tile_rows(raw)
+    meta = None
+    if fast is not None:
+        try:
+            meta = yaml.load(fast[0], Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+        except yaml.YAMLError:
+            meta = None  # not what it looked like: read the whole file as YAML below
+        if not isinstance(meta, dict) or "tiles" in meta:
+            meta = None
+    if meta is None:
+        fast = None
+        meta = _yaml_load(raw, yml)
     if not isinstance(meta, dict):
         raise BadMapError(f"{yml} must hold a mapping")
+    if fast is not None:
+        meta["tiles"] = []  # stands for the rows read: checked below
     missing = [f for f in REQUIRED_FIELDS if f not in meta]
     if missing:
         raise BadMapError(f"{yml} lacks required field(s): {', '.join(missing)}")
@@ -433,10 +647,28 @@ def _load_metadata(path: Path) -> dict:
     sat = enc.get("saturation_hits")
     if isinstance(sat, bool) or not isinstance(sat, int) or sat < 1:
         raise BadMapError(f"{yml}: occupancy_encoding.saturation_hits must be an integer >= 1, got {sat!r}")
-    tiles = meta["tiles"]
-    if not isinstance(tiles, list):
-        raise BadMapError(f"{yml}: tiles must be a list of {{id, min_x, min_y}}")
-    for n, t in enumerate(tiles):
-        if not isinstance(t, dict) or not {"id", "min_x", "min_y"} <= set(t):
-            raise BadMapError(f"{yml}: tiles[{n}] must have id, min_x, min_y; got {t!r}")
-    return meta
+    sessions = meta.get("sessions")
+    if sessions is not None and (not isinstance(sessions, list) or not all(isinstance(e, dict) for e in sessions)):
+        raise BadMapError(f"{yml}: sessions must be a list of {{fingerprint, path, provenance, keyframes, ...}}")
+    if fast is not None:
+        ij, mins = fast[1], fast[2]
+    else:
+        tiles = meta["tiles"]
+        if not isinstance(tiles, list):
+            raise BadMapError(f"{yml}: tiles must be a list of {{id, min_x, min_y}}")
+        ij = np.empty((len(tiles), 2), dtype=np.int64)
+        mins = np.empty((len(tiles), 2), dtype=np.float64)
+        for n, t in enumerate(tiles):
+            if not isinstance(t, dict) or not {"id", "min_x", "min_y"} <= set(t):
+                raise BadMapError(f"{yml}: tiles[{n}] must have id, min_x, min_y; got {t!r}")
+            tid = str(t["id"])
+            ij[n] = parse_tile_id(tid)
+            if tile_id(*ij[n]) != tid:
+                raise BadMapError(f"{yml}: tile id '{tid}' is not written as x<i>_y<j> (tile files are named "
+                                  f"{tile_id(*ij[n])}): corrupt tile list")
+            try:
+                mins[n] = (float(t["min_x"]), float(t["min_y"]))
+            except (TypeError, ValueError) as exc:
+                raise BadMapError(f"{yml}: tiles[{n}] min_x, min_y must be numbers, got {t!r}") from exc
+    del meta["tiles"]
+    return meta, hashlib.sha256(raw).hexdigest()[:16], ij, mins

@@ -1,7 +1,10 @@
 """`map_server` node (docs/contracts.md §4): serves a map store as nav_msgs/OccupancyGrid.
 
 Publishes (reliable + transient_local, so late subscribers get the last message):
-- `/map`: the whole map, area-downsampled to `full_map_resolution_m`, once at start.
+- `/map`: the whole map, max-pooled to `full_map_resolution_m` (coarser where it would exceed
+  `full_map_max_cells` a side), once: from the store's cache of it at once, else built between
+  the requests it serves (`FullMapJob` steps of at most 50 ms), then cached in the store. Neither
+  the start nor `/map/local` waits for it, so both cost the same on a map of any size.
 - `/map/local`: an axis-aligned square of `window_size_m` at `window_resolution_m` around the
   latest centre, re-published only once the centre has moved `update_distance_m` from the centre
   of the last published window.
@@ -33,6 +36,7 @@ from rclpy.node import Node
 
 from radar_lidar_loc.errors import BadInputError, RllError
 from radar_lidar_loc.mapping.occupancy_grid import (
+    FULL_MAP_MAX_CELLS,
     FULL_MAP_RESOLUTION_M,
     LOCAL_UPDATE_DISTANCE_M,
     LOCAL_WINDOW_RESOLUTION_M,
@@ -40,7 +44,7 @@ from radar_lidar_loc.mapping.occupancy_grid import (
     local_window_due,
     occupancy_grid_msg,
 )
-from radar_lidar_loc.mapping.store import GridWindow, MapStore
+from radar_lidar_loc.mapping.store import FullMapJob, GridWindow, MapStore
 from radar_lidar_loc.ros.conversions import message_class, pose_from_msg, stamp_to_ns
 from radar_lidar_loc.ros.diagnostics import DiagnosticsReporter, ThrottledLog
 from radar_lidar_loc.ros.node_main import run_node
@@ -59,6 +63,7 @@ class MapServerConfig:
     update_distance_m: float = LOCAL_UPDATE_DISTANCE_M
     request_hold_s: float = 10.0
     full_map_resolution_m: float = FULL_MAP_RESOLUTION_M
+    full_map_max_cells: int = FULL_MAP_MAX_CELLS
     cache_tiles: int = 64
     frame_id: str = "map"
 
@@ -75,9 +80,16 @@ class MapServerConfig:
             raise BadInputError(f"parameter 'request_hold_s' must be >= 0, got {self.request_hold_s}")
         if self.cache_tiles < 1:
             raise BadInputError(f"parameter 'cache_tiles' must be >= 1, got {self.cache_tiles}")
+        if not 1 <= self.full_map_max_cells <= 8192:
+            raise BadInputError(f"parameter 'full_map_max_cells' must be within 1..8192, got {self.full_map_max_cells}")
         if self.window_size_m / self.window_resolution_m > 8192:
             raise BadInputError(f"window_size_m / window_resolution_m = "
                                 f"{self.window_size_m / self.window_resolution_m:.0f} cells per side is too large")
+
+
+def full_map_for(store: MapStore, cfg: MapServerConfig) -> GridWindow:
+    """The node's `/map` of `store` at once (from the store's cache, else built and cached)."""
+    return store.full_map(cfg.full_map_resolution_m, cfg.full_map_max_cells, cache=True)
 
 
 def grid_to_msg(grid: GridWindow, frame_id: str, stamp) -> OccupancyGrid:
@@ -98,22 +110,54 @@ class MapServerNode(Node):
         self.diag = DiagnosticsReporter(self, "map")
         self.map_pub = self.create_publisher(OccupancyGrid, "/map", latched_qos())
         self.local_pub = self.create_publisher(OccupancyGrid, "/map/local", latched_qos())
-        full = self.store.full_map(self.cfg.full_map_resolution_m)
-        self.map_pub.publish(grid_to_msg(full, self.cfg.frame_id, self.get_clock().now().to_msg()))
-        load_s = time.perf_counter() - t0
-        self._report_bad_tiles(full.bad_tiles, "/map")
-        self.diag.set("full_map_load_s", load_s)
-        self.diag.set("full_map_size", f"{full.width}x{full.height} @ {full.resolution_m:g} m")
-        self.diag.set("map_tiles", len(self.store.tile_ids))
+        self.diag.set("map_tiles", len(self.store))
         self.diag.set("map_dir", str(self.store.path))
         self._last_centre: tuple[float, float] | None = None
         self._last_request_s = -math.inf  # monotonic s of the last /map/request
         self.create_subscription(PoseWithCovarianceStamped, "/radar_pose", self._on_pose, reliable_qos(5))
         self.create_subscription(PointStamped, "/map/request", self._on_request, reliable_qos(5))
+        self._t_start = t0
+        self._full_job: FullMapJob | None = None
+        self._full_timer = None
+        cached = self.store.load_full_map_cache(self.cfg.full_map_resolution_m, self.cfg.full_map_max_cells)
+        if cached is not None:
+            self._publish_full(cached, "cache")
+        else:
+            self._full_job = FullMapJob(self.store, self.cfg.full_map_resolution_m, self.cfg.full_map_max_cells)
+            self.diag.set("full_map", f"building: 0 of {len(self.store)} tiles")
+            self._full_timer = self.create_timer(0.005, self._full_map_step)
         self._update_diag()
         self.diag.status(DiagnosticsReporter.OK, "serving; waiting for /radar_pose or /map/request")
-        self.get_logger().info(f"map {self.store.path}: {len(self.store.tile_ids)} tiles, /map "
-                               f"{full.width}x{full.height} at {full.resolution_m:g} m in {load_s:.2f} s")
+        self.get_logger().info(f"map {self.store.path}: {len(self.store)} tiles, serving /map/local after "
+                               f"{time.perf_counter() - t0:.2f} s")
+
+    # ------------------------------------------------------------------ /map
+    def _full_map_step(self) -> None:
+        """One step (<= 50 ms) of building /map between the requests the executor serves."""
+        job = self._full_job
+        if job is None:
+            return
+        if not job.step(0.05):
+            self.diag.set("full_map", f"building: {job.tiles_done} of {len(self.store)} tiles")
+            return
+        if self._full_timer is not None:
+            self._full_timer.cancel()
+            self.destroy_timer(self._full_timer)
+            self._full_timer = None
+        self._full_job = None
+        grid = job.result()
+        self.store.save_full_map_cache(grid, self.cfg.full_map_resolution_m, self.cfg.full_map_max_cells)
+        self._publish_full(grid, f"built from {len(self.store)} tiles in {job.seconds:.2f} s of steps")
+
+    def _publish_full(self, full: GridWindow, how: str) -> None:
+        self.map_pub.publish(grid_to_msg(full, self.cfg.frame_id, self.get_clock().now().to_msg()))
+        load_s = time.perf_counter() - self._t_start
+        self._report_bad_tiles(full.bad_tiles, "/map")
+        self.diag.set("full_map_load_s", load_s)
+        self.diag.set("full_map_size", f"{full.width}x{full.height} @ {full.resolution_m:g} m")
+        self.diag.set("full_map", how)
+        self.get_logger().info(f"/map {full.width}x{full.height} at {full.resolution_m:g} m ({how}), "
+                               f"{load_s:.2f} s after start")
 
     # ------------------------------------------------------------------ inputs
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
