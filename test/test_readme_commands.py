@@ -49,6 +49,22 @@ NOT_RUN = {
     "python -m radar_lidar_loc.evaluation.real_data":
         "18 tracking runs (3 odometry settings x 2 initial poses x 3 methods): the heavy tier runs it "
         "(test/test_real_data.py::test_whole_method_on_the_real_sample_in_three_odometry_settings)",
+    # "Training at scale"
+    "torchrun --nproc-per-node 1 -m radar_lidar_loc.cli train tracking --device cuda --out runs/tracking.pt":
+        "no GPU here (CPU-only torch); the same trainer runs on the CPU in test/test_training_scale.py",
+    "torchrun --nproc-per-node 4 -m radar_lidar_loc.cli train tracking --device cuda --out runs/tracking.pt":
+        "needs 4 GPUs; two CPU ranks under torchrun run in test/test_training_scale.py (heavy tier)",
+    "torchrun --nnodes 2 --nproc-per-node 8 --rdzv-backend c10d --rdzv-endpoint node0:29400 --rdzv-id rll-pr-1 "
+    "-m radar_lidar_loc.cli train place-recognition --device cuda --out runs/pr.pt":
+        "needs two machines with 8 GPUs each",
+    "torchrun --nproc-per-node 2 -m radar_lidar_loc.cli train tracking --device cpu --presets campus --seeds 1 2 "
+    "--pairs 32 --val-pairs 4 --epochs 2 --out runs/t2.pt":
+        "renders simulated worlds and trains (over a minute beside other jobs): "
+        "test/test_training_scale.py::test_torchrun_two_ranks_train_tracking_on_rendered_pairs runs torchrun with "
+        "2 CPU ranks on a smaller net (heavy tier); this command's figures are in docs/results.md",
+    "rll train tracking --resume runs/tracking.ckpt --epochs 6 --out runs/tracking.pt --force":
+        "needs the checkpoint of a full training run; test/test_training_scale.py resumes runs through "
+        "`rll train ... --resume`",
 }
 
 # Commands with a placeholder, run with it filled in.

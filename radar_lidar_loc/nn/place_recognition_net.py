@@ -55,8 +55,11 @@ class PlaceRecognitionNet(nn.Module):
         return self.unet(self.standardize(images))[:, 0]
 
     def descriptor(self, embeddings: torch.Tensor) -> torch.Tensor:
-        """(N, rings, sectors) embeddings -> (N, descriptor_size**2) unit-norm descriptors."""
-        return fft_descriptor(embeddings, self.config.descriptor_size)
+        """(N, rings, sectors) embeddings -> (N, descriptor_size**2) unit-norm float32 descriptors.
+
+        The FFT runs in float32 whatever the embeddings' precision (under CUDA mixed precision the
+        U-Net gives float16, and cuFFT's half precision takes powers of two only)."""
+        return fft_descriptor(embeddings.float(), self.config.descriptor_size)
 
     def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Images -> (embeddings (N, rings, sectors), descriptors (N, D))."""

@@ -1,4 +1,5 @@
-"""Safe weight I/O: the only place that calls `torch.load`, always with `weights_only=True`.
+"""Safe weight I/O: the only place that calls `torch.load`, always with `weights_only=True` (weights
+files here, training checkpoints through `load_plain`).
 
 A weights file is a dict `{"state_dict": {...tensors}, "meta": {...plain values}}` written by
 `save_weights`; `meta` records the architecture and how the file was made (command, seeds, commit).
@@ -65,6 +66,25 @@ def load_weights(path: str | Path) -> tuple[dict, dict]:
         raise BadWeightsError(f"weights file {path} is not a radar_lidar_loc weights file (it lacks "
                               f"'state_dict'/'meta'): {_NOT_WEIGHTS}")
     return blob["state_dict"], blob["meta"]
+
+
+def load_plain(data: bytes, what: str) -> Any:
+    """Plain tensors and Python values (dicts, lists, numbers, strings) from `torch.save` bytes, read
+    with `weights_only=True` (a training checkpoint); `BadInputError` naming `what` when the safe
+    loader refuses them."""
+    import io
+
+    import torch
+
+    from radar_lidar_loc.errors import BadInputError
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for corrupt files
+        raise BadInputError(f"{what} is corrupt or not a radar_lidar_loc training checkpoint ({_load_failure(exc)}): "
+                            "pass the .ckpt file a `rll train ...` run wrote") from None
 
 
 def _load_failure(exc: Exception) -> str:

@@ -12,6 +12,11 @@ the 8 choices and the batch. Each place's negative is mined in the batch: the ha
 descriptor space) of the other places' images that lie beyond `negative_min_m` (5 m) or in another
 world, the place's own hard negative included.
 
+Devices, mixed precision, data-parallel ranks and checkpoints: `runtime`. Worlds are rendered in
+DataLoader workers (`render_world`); in a data-parallel run training world i is rank i % ranks's
+(its own places, its own batches and mining; the global batch is ranks x batch_places), and rank 0
+renders the validation worlds, validates and writes.
+
 One module, over 400 lines: samples, loss, batches, validation and the loop of one trainer, used
 only together (`rll train place-recognition`).
 """
@@ -168,6 +173,15 @@ class PlaceSamples:
             return PlaceSamples(*(z[f] for f in PlaceSamples.FIELDS))
 
 
+def render_world(job: tuple[str, int, int, SampleConfig, str]) -> str:
+    """Render one world's places into its cache file unless it is there (`runtime.render_in_workers`
+    job: (preset, seed, routes, sample config, path)); returns the path."""
+    preset, seed, routes, cfg, path = job
+    if not Path(path).is_file():
+        generate_places(preset, seed, routes, cfg, 0).save(Path(path))
+    return str(path)
+
+
 def lidar_ring_sector(points: np.ndarray, cfg: SampleConfig) -> np.ndarray:
     """Lidar submap (N, >=3) in base_link, z above ground -> occupancy ring x sector image."""
     from radar_lidar_loc import lidar
@@ -292,7 +306,7 @@ class TrainConfig:
     hard_negative_fraction: float = 1.0                     # the rest of the negatives: random valid ones
     base_channels: int = 16                                 # U-Net width of a new network (fine-tuning keeps its own)
     seed: int = 0
-    workers: int = 2                                        # sample-rendering processes
+    workers: int = 2                                        # sample-rendering DataLoader workers per rank (0 = in process)
     samples: SampleConfig = field(default_factory=SampleConfig)
 
     def __post_init__(self) -> None:
@@ -335,28 +349,28 @@ def recall_at_1(db_desc: np.ndarray, db_xy: np.ndarray, q_desc: np.ndarray, q_xy
     return 100.0 * hits / max(1, len(q_world))
 
 
-def describe(model, images: np.ndarray, batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
-    """(embeddings (N, R, S), descriptors (N, D)) of (N, R, S) images, eval mode, no grad."""
+def describe(model, images: np.ndarray, batch: int = 64, device="cpu") -> tuple[np.ndarray, np.ndarray]:
+    """(embeddings (N, R, S), descriptors (N, D)) of (N, R, S) images, eval mode, no grad, float32."""
     import torch
 
     model.eval()
     embs, descs = [], []
     with torch.no_grad():
         for i in range(0, len(images), batch):
-            e, d = model(torch.from_numpy(np.ascontiguousarray(images[i:i + batch], dtype=np.float32)))
-            embs.append(e.numpy())
-            descs.append(d.numpy())
+            e, d = model(torch.from_numpy(np.ascontiguousarray(images[i:i + batch], dtype=np.float32)).to(device))
+            embs.append(e.float().cpu().numpy())
+            descs.append(d.float().cpu().numpy())
     return np.concatenate(embs), np.concatenate(descs)
 
 
-def validate(model, val: PlaceSamples) -> dict[str, float]:
+def validate(model, val: PlaceSamples, device="cpu") -> dict[str, float]:
     """Recall@1 (3 m) on validation places: database = anchors, queries = positives."""
     out = {}
     n = len(val)
-    _, ra = describe(model, val.radar[:, 0])
-    _, la = describe(model, val.lidar[:, 0])
-    _, rp = describe(model, val.radar[:, 1])
-    _, lp = describe(model, val.lidar[:, 1])
+    _, ra = describe(model, val.radar[:, 0], device=device)
+    _, la = describe(model, val.lidar[:, 0], device=device)
+    _, rp = describe(model, val.radar[:, 1], device=device)
+    _, lp = describe(model, val.lidar[:, 1], device=device)
     a_xy, p_xy = val.poses[:, 0, :2], val.poses[:, 1, :2]
     w = val.world
     out["R2L"] = recall_at_1(la, a_xy, rp, p_xy, w, w)
@@ -366,20 +380,29 @@ def validate(model, val: PlaceSamples) -> dict[str, float]:
     return out
 
 
-def train(cfg: TrainConfig, train_set: PlaceSamples, val_set: PlaceSamples, progress_factory=None,
-          log=print, model: PlaceRecognitionNet | None = None) -> tuple[PlaceRecognitionNet, dict]:
-    """Train a PlaceRecognitionNet; returns (model, history with per-epoch loss and validation recall).
+def train(cfg: TrainConfig, train_set: PlaceSamples, val_set: PlaceSamples | None, progress_factory=None,
+          log=print, model: PlaceRecognitionNet | None = None, runtime=None, checkpoint: Path | None = None,
+          resume: dict | None = None, checkpoint_extra: dict | None = None) -> tuple[PlaceRecognitionNet, dict]:
+    """Train a PlaceRecognitionNet; returns (model, history with per-step and per-epoch loss, validation
+    recall, seconds and samples per second per epoch).
 
     model: a PlaceRecognitionNet to fine-tune (its rings, sectors and range must be the samples');
-    None = a new one with random weights.
+    None = a new one with random weights. runtime: the device and ranks (`runtime.Runtime`; None =
+    one process on the CPU); train_set: this rank's places; val_set: rank 0's validation places
+    (None on the others). checkpoint: written after every epoch (with `checkpoint_extra`); resume: a
+    checkpoint (`runtime.read_checkpoint`) to continue from its next epoch (`model` is then the
+    network its weights fit).
     """
     import torch
 
     from radar_lidar_loc.nn.place_recognition_net import PlaceRecognitionNet, PlaceRecognitionNetConfig
+    from radar_lidar_loc.training import runtime as rtm
 
+    rt = runtime or rtm.Runtime()
+    if rt.is_main and val_set is None:
+        raise BadInputError("rank 0 validates: it needs the validation places")
     sc = cfg.samples
     torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
     if model is None:
         model = PlaceRecognitionNet(PlaceRecognitionNetConfig(rings=sc.rings, sectors=sc.sectors,
                                                               max_range_m=sc.max_range_m,
@@ -388,26 +411,43 @@ def train(cfg: TrainConfig, train_set: PlaceSamples, val_set: PlaceSamples, prog
     if (mc.rings, mc.sectors, mc.max_range_m) != (sc.rings, sc.sectors, sc.max_range_m):
         raise BadInputError(f"the network to fine-tune takes {mc.rings} x {mc.sectors} images to {mc.max_range_m} m, "
                             f"the samples are {sc.rings} x {sc.sectors} to {sc.max_range_m} m")
+    if resume is not None:
+        model.load_state_dict(resume["model"])
+    net = rt.prepare(model)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
-    history: dict = {"step_loss": [], "epoch_loss": [], "val": [], "per_combination": [], "epoch_s": []}
-    for epoch in range(cfg.epochs):
+    scaler = rt.grad_scaler()
+    history: dict = {"step_loss": [], "epoch_loss": [], "val": [], "per_combination": [], "epoch_s": [],
+                     "samples_per_s": []}
+    first = 0
+    if resume is not None:
+        rtm.restore(rt, resume, opt, sched, scaler)
+        history = resume["history"]
+        first = int(resume["epoch"])
+        log(f"resumed after epoch {first}")
+    for epoch in range(first, cfg.epochs):
         t0 = time.perf_counter()
         model.train()
+        # Seeded per (seed, rank, epoch): a resumed run draws the batches an uninterrupted one would.
+        rng = np.random.default_rng([cfg.seed, rt.rank, epoch])
         batches = make_batches(train_set, cfg, rng)
-        steps = len(batches)
+        steps = rt.min_int(len(batches))  # every rank takes as many steps (its shard may hold more)
+        batches = batches[:steps]
         bar = progress_factory(total=steps, desc=f"epoch {epoch + 1}/{cfg.epochs}") if progress_factory else None
-        losses, per_sum = [], np.zeros(len(COMBINATIONS))
+        losses, per_sum, places = [], np.zeros(len(COMBINATIONS)), 0
         for idx in batches:
             b = len(idx)
+            places += b
             # images: (B, 2 poses, 2 modalities, R, S); a random circular roll per image (a yaw) as augmentation
             imgs = np.stack([train_set.radar[idx], train_set.lidar[idx]], axis=2)
             shifts = rng.integers(0, sc.sectors, size=imgs.shape[:3])
             for i, j, m in np.ndindex(*imgs.shape[:3]):
                 imgs[i, j, m] = np.roll(imgs[i, j, m], shifts[i, j, m], axis=-1)
             x = torch.from_numpy(np.ascontiguousarray(imgs.reshape(-1, sc.rings, sc.sectors), dtype=np.float32))
-            _, desc = model(x)
-            desc = desc.reshape(b, 2, 2, -1)
+            opt.zero_grad()
+            with rt.autocast():
+                _, desc = net(x.to(rt.device))
+            desc = desc.float().reshape(b, 2, 2, -1)
             anchor, positive = desc[:, 0], desc[:, 1]
             cands = desc.reshape(b * 2, 2, -1)
             cand_xy = train_set.poses[idx, :, :2].reshape(b * 2, 2)
@@ -416,11 +456,10 @@ def train(cfg: TrainConfig, train_set: PlaceSamples, val_set: PlaceSamples, prog
             neg_idx = mine_negatives(anchor, cands, train_set.poses[idx, 0, :2], train_set.world[idx], cand_xy,
                                      cand_world, sc.negative_min_m, cfg.hard_negative_fraction, rng)
             loss, per = triplet_loss_all_combinations(anchor, positive, cands[neg_idx], cfg.margin)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            losses.append(loss.item())
-            per_sum += per.detach().numpy()
+            rt.backward_and_step(loss, opt, scaler)
+            both = rt.mean(torch.cat([loss.detach()[None], per.detach()])).numpy()  # the global batch's
+            losses.append(float(both[0]))
+            per_sum += both[1:]
             history["step_loss"].append(losses[-1])
             if bar is not None:
                 bar.set_postfix(loss=f"{losses[-1]:.3f}")
@@ -428,13 +467,25 @@ def train(cfg: TrainConfig, train_set: PlaceSamples, val_set: PlaceSamples, prog
         if bar is not None:
             bar.close()
         sched.step()
-        val = validate(model, val_set)
+        train_s = time.perf_counter() - t0
         history["epoch_loss"].append(float(np.mean(losses)) if losses else float("nan"))
         history["per_combination"].append((per_sum / max(1, steps)).tolist())
-        history["val"].append(val)
+        all_places = float(rt.mean(torch.tensor([float(places)]))[0]) * rt.world_size
+        history["samples_per_s"].append(round(all_places / max(train_s, 1e-9), 3))
+        if rt.is_main:
+            assert val_set is not None
+            val = validate(model, val_set, rt.device)
+            history["val"].append(val)
         history["epoch_s"].append(time.perf_counter() - t0)
-        log(f"epoch {epoch + 1}: loss {history['epoch_loss'][-1]:.4f}  val Recall@1 R2L {val['R2L']:.1f}%  "
-            f"L2L {val['L2L']:.1f}%  R2R {val['R2R']:.1f}%  ({history['epoch_s'][-1]:.0f} s)")
+        if rt.is_main:
+            log(f"epoch {epoch + 1}: loss {history['epoch_loss'][-1]:.4f}  val Recall@1 R2L {val['R2L']:.1f}%  "
+                f"L2L {val['L2L']:.1f}%  R2R {val['R2R']:.1f}%  ({history['epoch_s'][-1]:.0f} s, "
+                f"{history['samples_per_s'][-1]:.1f} places/s)")
+        if checkpoint is not None:
+            rtm.save_checkpoint(rt, checkpoint, {"trainer": "place-recognition", "epoch": epoch + 1,
+                                                 "config": config_record(cfg), "model_meta": model.meta(),
+                                                 "history": history, **(checkpoint_extra or {})},
+                                net, opt, sched, scaler)
     return model, history
 
 

@@ -12,13 +12,22 @@ offset (metres and degrees).
 
 Seeds: training worlds use `train_seeds` (default 1..12 per preset); evaluation uses seeds
 >= 1000 (docs/tracking.md), which training refuses.
+
+Pairs are rendered up front, one chunk per (rank, world): a cluster of places seeded by
+(sample_seed, split, rank, world), in DataLoader workers (`runtime.render_in_workers`). Each rank of
+a data-parallel run renders its own `train_pairs / ranks` and trains on them with batches of
+`batch` (the global batch is ranks x batch); rank 0 renders the validation pairs, validates and
+writes (`runtime`).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -29,6 +38,7 @@ from radar_lidar_loc.nn.tracking_net import TrackingNet, TrackingNetSpec
 from radar_lidar_loc.tracking.bev import radar_bev
 from radar_lidar_loc.tracking.map_window import MapWindowConfig, binary_window
 from radar_lidar_loc.tracking.matcher import MatcherConfig, candidate_distances, posterior
+from radar_lidar_loc.training import runtime as rtm
 
 EVAL_SEED_MIN = 1000
 
@@ -66,6 +76,7 @@ class TrackingTrainConfig:
     # "PRESET:SEED=DIR": training pairs of that world take their map windows from the map store
     # DIR (built by `rll build-map` from a drive of that world) instead of the simulator's raster.
     map_stores: list[str] = field(default_factory=list)
+    workers: int = 2                    # pair-rendering DataLoader worker processes per rank (niced; 0 = in process)
     spec: TrackingNetSpec = field(default_factory=TrackingNetSpec)
     matcher: MatcherConfig = field(default_factory=MatcherConfig)
 
@@ -77,6 +88,8 @@ class TrackingTrainConfig:
             raise BadInputError("train_seeds and val_seeds overlap")
         if self.train_pairs < self.batch or self.val_pairs < 1 or self.epochs < 1 or self.batch < 1:
             raise BadInputError("train_pairs >= batch >= 1, val_pairs >= 1 and epochs >= 1 are needed")
+        if self.workers < 0:
+            raise BadInputError("workers must be >= 0 (0 renders the pairs in the training process)")
 
 
 class BuiltMapSampler:
@@ -137,13 +150,16 @@ class PairSet:
     def __len__(self) -> int:
         return len(self.phi)
 
-    def batch(self, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(radar, maps, phi, g_frac, delta) of the samples `idx`: `batch_loss`'s arguments."""
-        return (torch.from_numpy(self.radar[idx].astype(np.float32))[:, None],
-                torch.from_numpy(self.maps[idx].astype(np.float32))[:, None],
-                torch.from_numpy(self.phi[idx].astype(np.float32)),
-                torch.from_numpy(self.g_frac[idx].astype(np.float32)),
-                torch.from_numpy(self.delta[idx].astype(np.float32)))
+    def batch(self, idx: np.ndarray, device: torch.device | str = "cpu"
+              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(radar, maps, phi, g_frac, delta) of the samples `idx` on `device`: `batch_loss`'s arguments."""
+        arrays = (self.radar[idx][:, None], self.maps[idx][:, None], self.phi[idx], self.g_frac[idx], self.delta[idx])
+        return tuple(torch.from_numpy(a.astype(np.float32)).to(device) for a in arrays)  # type: ignore[return-value]
+
+    @staticmethod
+    def concat(parts: list[PairSet]) -> PairSet:
+        return PairSet(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("radar", "maps", "phi", "g_frac",
+                                                                                   "delta")))
 
 
 def parse_map_stores(entries: list[str]) -> dict[tuple[str, int], str]:
@@ -204,25 +220,93 @@ def make_pairs(generators: list, n: int, cfg: TrackingTrainConfig, rng: np.rando
     return PairSet(radar, maps, phi, g_frac, delta)
 
 
+@dataclass(frozen=True)
+class PairChunk:
+    """One rendering job: `count` pairs of the world (preset, seed), map windows from the map store
+    `store` (None = the simulator's raster), drawn around one random place with the RNG seeded by
+    `seed_key`."""
+
+    preset: str
+    seed: int
+    store: str | None
+    count: int
+    seed_key: tuple[int, ...]
+
+
+def pair_chunks(cfg: TrackingTrainConfig, split: str, rank: int = 0, world_size: int = 1) -> list[PairChunk]:
+    """This rank's rendering jobs. split "train": its `train_pairs / world_size` pairs (the first
+    `train_pairs % world_size` ranks one more) over the training worlds; "val": all `val_pairs` over
+    the validation worlds (rank 0's job). Pairs go round-robin over the worlds (seeds outer,
+    presets inner), one chunk (one cluster of places) per world."""
+    stores = parse_map_stores(cfg.map_stores)
+    if split == "train":
+        worlds = [(p, s, stores.get((p, s))) for s in cfg.train_seeds for p in cfg.presets]
+        n = cfg.train_pairs // world_size + (1 if rank < cfg.train_pairs % world_size else 0)
+        key = 0
+    elif split == "val":
+        worlds = [(p, s, None) for s in cfg.val_seeds for p in cfg.presets]
+        n, rank, key = cfg.val_pairs, 0, 1
+    else:
+        raise ValueError(split)
+    counts = [len(range(k, n, len(worlds))) for k in range(len(worlds))]
+    return [PairChunk(p, s, store, c, (cfg.sample_seed, key, rank, k))
+            for k, ((p, s, store), c) in enumerate(zip(worlds, counts, strict=True)) if c > 0]
+
+
+def render_chunk(job: tuple[PairChunk, TrackingTrainConfig]) -> PairSet:
+    """A chunk's pairs (`runtime.render_in_workers` job): a fresh generator of its world, its own RNG."""
+    from radar_lidar_loc.sim.samples import SampleGenerator
+
+    chunk, cfg = job
+    gen = SampleGenerator(chunk.preset, chunk.seed)
+    sampler: SampleGenerator | BuiltMapSampler = gen
+    if chunk.store is not None:
+        from radar_lidar_loc.mapping.store import MapStore
+
+        sampler = BuiltMapSampler(gen, MapStore(chunk.store))
+    return make_pairs([sampler], chunk.count, cfg, np.random.default_rng(list(chunk.seed_key)))
+
+
+def render_pairs(cfg: TrackingTrainConfig, rank: int = 0, world_size: int = 1, validation: bool = True,
+                 progress=None) -> tuple[PairSet, PairSet | None]:
+    """(this rank's training pairs, the validation pairs or None), rendered together by `cfg.workers`
+    DataLoader workers (`progress` advances per chunk)."""
+    train_chunks = pair_chunks(cfg, "train", rank, world_size)
+    val_chunks = pair_chunks(cfg, "val") if validation else []
+    sets = rtm.render_in_workers([(c, cfg) for c in train_chunks + val_chunks], render_chunk, cfg.workers, progress)
+    val = PairSet.concat(sets[len(train_chunks):]) if validation else None
+    return PairSet.concat(sets[:len(train_chunks)]), val
+
+
 def _two_hot(value: torch.Tensor, n: int) -> torch.Tensor:
     """(B,) continuous class positions -> (B, n) targets split between the two nearest classes."""
     v = value.clamp(0.0, n - 1.0)
     lo = v.floor().long().clamp(max=n - 2) if n > 1 else v.floor().long()
     frac = v - lo.float()
-    out = torch.zeros(value.shape[0], n)
+    out = torch.zeros(value.shape[0], n, device=value.device)
     out.scatter_(1, lo[:, None], (1.0 - frac)[:, None])
     if n > 1:
         out.scatter_add_(1, (lo + 1)[:, None], frac[:, None])
     return out
 
 
-def batch_loss(net: TrackingNet, radar, maps, phi, g_frac, delta, cfg: TrackingTrainConfig):
-    """(loss, L1, L2, expected offsets (B, 3)) for one batch; differentiable in the net."""
+def batch_loss(net: torch.nn.Module, radar, maps, phi, g_frac, delta, cfg: TrackingTrainConfig,
+               autocast: Callable[[], AbstractContextManager] | None = None):
+    """(loss, L1, L2, expected offsets (B, 3)) for one batch; differentiable in the net.
+
+    net: a TrackingNet, or the DistributedDataParallel wrapper of one; autocast: the context of the
+    network's forward (`Runtime.autocast`: mixed precision on CUDA); the matcher and the loss run
+    in float32 outside it.
+    """
     m = cfg.matcher
-    emb = net(torch.cat([radar, maps], dim=0))
+    with autocast() if autocast is not None else nullcontext():
+        emb = net(torch.cat([radar, maps], dim=0))
+    emb = emb.float()
     e_r, e_m = emb[: len(radar)], emb[len(radar):]
     d = candidate_distances(e_r, e_m, phi, g_frac, m)
-    post = posterior(d, net.temperature, phi, m)
+    tracking_net = rtm.unwrap(net)
+    assert isinstance(tracking_net, TrackingNet)
+    post = posterior(d, tracking_net.temperature, phi, m)
     # Classes: s = R(phi) t (anchor-frame shift); row index i = -s_x/res + K, column k = -s_y/res + K.
     c, s = torch.cos(phi), torch.sin(phi)
     sx = c * delta[:, 0] - s * delta[:, 1]
@@ -240,54 +324,104 @@ def batch_loss(net: TrackingNet, radar, maps, phi, g_frac, delta, cfg: TrackingT
     return l1 + cfg.alpha * l2, l1, l2, post.mean
 
 
-def evaluate(net: TrackingNet, pairs: PairSet, cfg: TrackingTrainConfig) -> dict:
-    """Validation RMSE of the expected offset: translation (m) and rotation (deg)."""
+def evaluate(net: TrackingNet, pairs: PairSet, cfg: TrackingTrainConfig, device: torch.device | str = "cpu") -> dict:
+    """Validation RMSE of the expected offset: translation (m) and rotation (deg); float32, no autocast."""
     net.eval()
     errs = []
     with torch.no_grad():
         for start in range(0, len(pairs), cfg.batch):
             idx = np.arange(start, min(start + cfg.batch, len(pairs)))
-            radar, maps, phi, g, delta = pairs.batch(idx)
+            radar, maps, phi, g, delta = pairs.batch(idx, device)
             _, _, _, mean = batch_loss(net, radar, maps, phi, g, delta, cfg)
-            errs.append((mean - delta).numpy())
+            errs.append((mean - delta).cpu().numpy())
     net.train()
     e = np.concatenate(errs)
     return {"rmse_translation_m": float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))),
             "rmse_rotation_deg": float(np.degrees(np.sqrt(np.mean(e[:, 2] ** 2))))}
 
 
-def train(net: TrackingNet, train_set: PairSet, val_set: PairSet, cfg: TrackingTrainConfig,
-          progress_factory=None, log=print) -> dict:
-    """Adam over `epochs`; returns the history (per-step losses, per-epoch validation RMSE)."""
-    torch.manual_seed(cfg.sample_seed)
+def train_step(model: torch.nn.Module, optimizer: torch.optim.Optimizer, scaler: torch.amp.GradScaler, batch,
+               cfg: TrackingTrainConfig, rt: rtm.Runtime) -> tuple[float, float, float]:
+    """One optimizer step on this rank's `batch` (`PairSet.batch`); DDP averages the gradients over
+    the ranks (gradient norm clipped at 5). Returns (loss, L1, L2) of the global batch."""
+    optimizer.zero_grad()
+    radar, maps, phi, g_frac, delta = batch
+    loss, l1, l2, _ = batch_loss(model, radar, maps, phi, g_frac, delta, cfg, rt.autocast)
+    rt.backward_and_step(loss, optimizer, scaler, list(model.parameters()), 5.0)
+    total, a, b = rt.mean(torch.stack([loss.detach(), l1.detach(), l2.detach()])).tolist()
+    return total, a, b
+
+
+def steps_per_epoch(cfg: TrackingTrainConfig, world_size: int = 1) -> int:
+    """Steps of an epoch: every rank's shard holds at least train_pairs // world_size pairs."""
+    return (cfg.train_pairs // world_size) // cfg.batch
+
+
+def train(net: TrackingNet, train_set: PairSet, val_set: PairSet | None, cfg: TrackingTrainConfig,
+          progress_factory=None, log=print, runtime: rtm.Runtime | None = None, checkpoint: Path | None = None,
+          resume: dict | None = None, checkpoint_extra: dict | None = None) -> dict:
+    """Adam over `epochs`; returns the history (per-step losses, per-epoch validation RMSE, seconds
+    and samples per second).
+
+    runtime: the device and ranks (None = one process on the CPU); val_set: rank 0's validation
+    pairs (None on the other ranks). checkpoint: written after every epoch (weights, optimizer,
+    scheduler, RNG states, history, `cfg`, and `checkpoint_extra`). resume: a checkpoint
+    (`runtime.read_checkpoint`) to continue from: its weights, states and history, from its next epoch.
+    """
+    rt = runtime or rtm.Runtime()
+    if rt.is_main and val_set is None:
+        raise BadInputError("rank 0 validates: it needs the validation pairs")
+    if resume is not None:
+        net.load_state_dict(resume["model"])
+    model = rt.prepare(net)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
-    rng = np.random.default_rng(cfg.sample_seed + 1)
-    history: dict = {"step_loss": [], "step_l1": [], "step_l2": [], "val": [evaluate(net, val_set, cfg)]}
-    log(f"epoch 0: validation {history['val'][0]}")
+    scaler = rt.grad_scaler()
+    steps = steps_per_epoch(cfg, rt.world_size)
+    if len(train_set) < steps * cfg.batch:
+        raise BadInputError(f"this rank holds {len(train_set)} training pairs, an epoch takes {steps * cfg.batch}")
+    if resume is not None:
+        rtm.restore(rt, resume, opt, sched, scaler)
+        history = resume["history"]
+        first = int(resume["epoch"]) + 1
+        log(f"resumed after epoch {first - 1}")
+    else:
+        history = {"step_loss": [], "step_l1": [], "step_l2": [], "val": [], "epoch_s": [], "samples_per_s": []}
+        if rt.is_main:
+            assert val_set is not None
+            history["val"].append(evaluate(net, val_set, cfg, rt.device))
+            log(f"epoch 0: validation {history['val'][0]}")
+        first = 1
     net.train()
-    for epoch in range(1, cfg.epochs + 1):
+    for epoch in range(first, cfg.epochs + 1):
         t0 = time.perf_counter()
-        order = rng.permutation(len(train_set))
-        steps = len(order) // cfg.batch
+        # The data order is seeded per (seed, rank, epoch): a resumed run draws what an uninterrupted one would.
+        order = np.random.default_rng([cfg.sample_seed, 2, rt.rank, epoch]).permutation(len(train_set))
         bar = progress_factory(steps, f"epoch {epoch}/{cfg.epochs}") if progress_factory else None
         for b in range(steps):
-            batch = train_set.batch(order[b * cfg.batch:(b + 1) * cfg.batch])
-            loss, l1, l2, _ = batch_loss(net, *batch, cfg)
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
-            opt.step()
-            history["step_loss"].append(loss.item())
-            history["step_l1"].append(l1.item())
-            history["step_l2"].append(l2.item())
+            batch = train_set.batch(order[b * cfg.batch:(b + 1) * cfg.batch], rt.device)
+            loss, l1, l2 = train_step(model, opt, scaler, batch, cfg, rt)
+            history["step_loss"].append(loss)
+            history["step_l1"].append(l1)
+            history["step_l2"].append(l2)
             if bar is not None:
-                bar.set_postfix(loss=f"{loss.item():.3f}")
+                bar.set_postfix(loss=f"{loss:.3f}")
                 bar.update(1)
         if bar is not None:
             bar.close()
         sched.step()
-        val = evaluate(net, val_set, cfg)
-        history["val"].append(val)
-        log(f"epoch {epoch}: validation {val}, {time.perf_counter() - t0:.0f} s")
+        train_s = time.perf_counter() - t0
+        history["epoch_s"].append(round(train_s, 3))
+        history["samples_per_s"].append(round(steps * cfg.batch * rt.world_size / max(train_s, 1e-9), 3))
+        if rt.is_main:
+            assert val_set is not None
+            val = evaluate(net, val_set, cfg, rt.device)
+            history["val"].append(val)
+            log(f"epoch {epoch}: validation {val}, {train_s:.0f} s ({history['samples_per_s'][-1]:.2f} samples/s)")
+        if checkpoint is not None:
+            from radar_lidar_loc.config import config_to_dict
+
+            rtm.save_checkpoint(rt, checkpoint, {"trainer": "tracking", "epoch": epoch, "config": config_to_dict(cfg),
+                                                 "history": history, **(checkpoint_extra or {})},
+                                model, opt, sched, scaler)
     return history
