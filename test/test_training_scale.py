@@ -225,6 +225,7 @@ def test_tracking_resume_continues_the_loss_curve_and_the_record_names_ranks(tmp
     record = yaml.safe_load((tmp_path / "cut.yaml").read_text())
     assert record["distributed"]["ranks"] == 1 and record["distributed"]["devices"] == ["cpu"]
     assert record["distributed"]["global_batch"] == 2 and len(record["validation"]) == 3
+    _assert_simulator_provenance(record)
     assert [r["first_epoch"] for r in record["runs"]] == [1, 2]
     # A recipe option that differs from the checkpoint's is refused, naming it.
     capsys.readouterr()
@@ -269,6 +270,7 @@ def test_place_recognition_resume_continues_the_loss_curve(tmp_path, monkeypatch
     record = yaml.safe_load((tmp_path / "cut.yaml").read_text())
     assert record["distributed"]["ranks"] == 1 and record["distributed"]["devices"] == ["cpu"]
     assert [e["epoch"] for e in record["epochs"]] == [1, 2] and record["config"]["base_channels"] == 2
+    _assert_simulator_provenance(record)
 
 
 def test_a_checkpoint_of_another_trainer_or_rank_count_or_no_checkpoint_is_refused(tmp_path):
@@ -343,3 +345,13 @@ def test_resumed_tracking_run_on_rendered_pairs_continues_the_loss_curve(tmp_pat
     np.testing.assert_allclose(b["history"]["step_loss"], a["history"]["step_loss"], rtol=TOL_RESUME)
     for val_a, val_b in zip(a["history"]["val"], b["history"]["val"], strict=True):  # epochs 0-2
         assert val_b == pytest.approx(val_a, rel=1e-5)
+
+
+def _assert_simulator_provenance(record: dict) -> None:
+    """A weights record names the simulator it was trained on and says the real data is test data."""
+    from radar_lidar_loc.sim.drives import DRIVE_MODEL
+    from radar_lidar_loc.sim.radar_model import radar_model_fingerprint
+
+    sim = record["simulator"]
+    assert sim["radar_model"] == radar_model_fingerprint() and sim["drive_model"] == DRIVE_MODEL
+    assert "real Oxford sample" in sim["data_policy"] and "test data" in sim["data_policy"]

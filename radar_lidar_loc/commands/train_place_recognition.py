@@ -25,7 +25,7 @@ import yaml
 
 from radar_lidar_loc.atomic_files import write_text
 from radar_lidar_loc.errors import BadInputError
-from radar_lidar_loc.provenance import git_commit
+from radar_lidar_loc.provenance import git_commit, simulator_provenance
 
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "nn" / "weights" / "place_recognition.pt"
 
@@ -275,6 +275,7 @@ def run(args: argparse.Namespace) -> int:
             "train_worlds": [{"preset": p, "seed": s} for p, s in worlds],
             "validation_worlds": [{"preset": p, "seed": cfg.val_seed} for p in cfg.presets],
             "evaluation_seeds": "1000 and above (never used in training)",
+            "simulator": simulator_provenance(),
             "config": tp.config_record(cfg),
             "init": init,
             "init_record": init_record,

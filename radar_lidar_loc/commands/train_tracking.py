@@ -15,7 +15,7 @@ from pathlib import Path
 
 from radar_lidar_loc.atomic_files import save_figure, write_text
 from radar_lidar_loc.errors import BadInputError, BadWeightsError
-from radar_lidar_loc.provenance import git_commit
+from radar_lidar_loc.provenance import git_commit, simulator_provenance
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -169,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
             "train_seeds": list(cfg.train_seeds),
             "val_seeds": list(cfg.val_seeds),
             "eval_seeds_excluded": ">= 1000",
+            "simulator": simulator_provenance(),
             "validation": history["val"],
             "temperature": float(net.temperature.detach()),
             "wall_time_s": round(time.time() - t_start, 1),
