@@ -27,7 +27,9 @@ setup(
     # The package's own requirements stay loose; the dev/CI install pins torch to the CPU wheel.
     install_requires=["numpy", "opencv-python-headless", "pyyaml", "rosbags>=0.11", "filterpy",
                       "torch", "tqdm", "matplotlib", "scipy"],
-    extras_require={"test": ["pytest", "ruff", "evo"]},
+    # "scale": the approximate keyframe descriptor search (FAISS) for large maps; without it the
+    # exact search is used (docs/place_recognition.md, "Scaling").
+    extras_require={"test": ["pytest", "ruff", "evo"], "scale": ["faiss-cpu"]},
     zip_safe=False,
     entry_points={
         "console_scripts": [

@@ -27,6 +27,9 @@ global_localizer:
     localizer.softmax_temperature: 0.02
     localizer.unconfident_sigma_xy_m: 100.0
     localizer.unconfident_sigma_yaw_deg: 180.0
+    localizer.search: auto                    # keyframe descriptor search: auto | exact | approximate (FAISS, pip install faiss-cpu)
+    localizer.approximate_min_keyframes: 10000  # auto: the approximate search from this many keyframes (20 km at 2 m) on
+    localizer.approximate_rerank: 200         # approximate candidates re-ranked by their exact distance
     use_sequence: true                        # with /odom: answer from the latest scans linked by odometry once there are enough
     sequence.scans: 12                        # scans in a sequence ...
     sequence.step: 3                          # ... every 3rd (12 x 3 at 4 Hz: the last 8.25 s)

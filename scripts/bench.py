@@ -2,7 +2,8 @@
 
 Every benchmark reports the median (and p95) over repeated runs on this machine, in milliseconds,
 with the machine and date recorded beside the numbers. Benchmarks register with `@bench(name)`;
-each returns a dict of named timings (ms) and optional extra values.
+each returns a dict of named timings (ms) and optional extra values (printed after the timing as
+key=value).
 """
 
 from __future__ import annotations
@@ -100,7 +101,9 @@ def main() -> int:
         results["groups"][name] = out
         for stage, r in out.items():
             if isinstance(r, dict) and "median_ms" in r:
-                print(f"{name:<18} {stage:<52} {r['median_ms']:>10.2f} {r['p95_ms']:>10.2f}")
+                # Figures beside the timings (recall, memory, build time) follow them as key=value.
+                extra = "  ".join(f"{k}={v}" for k, v in r.items() if k not in ("median_ms", "p95_ms", "n"))
+                print(f"{name:<18} {stage:<52} {r['median_ms']:>10.2f} {r['p95_ms']:>10.2f}  {extra}".rstrip())
             else:
                 print(f"{name:<18} {stage:<52} {json.dumps(r):>21}")
     path = Path(args.json)

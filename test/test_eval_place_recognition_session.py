@@ -19,7 +19,9 @@ def test_eval_place_recognition_on_the_shared_simulated_drive(sim_drive, tmp_pat
              "--json", str(out), "--sequence", "4", "--sequence-step", "2", "--verify-every", "6")
     assert p.returncode == 0, p.stderr[-2000:]
     res = json.loads(out.read_text())
-    assert set(res) == {"threshold_m", "n_database", "n_queries", "methods", "query_ms", "sequence", "verification"}
+    assert set(res) == {"threshold_m", "n_database", "n_queries", "methods", "query_ms", "search", "sequence",
+                        "verification"}
+    assert res["search"] == "exact"  # a small map: the approximate search starts at 10 000 keyframes
     # The query drive's 257 radar scans, those with a keyframe within 3 m: about 230.
     assert res["threshold_m"] == 3.0 and res["n_database"] > 120 and res["n_queries"] >= 180
     for method in ("scan_context", "shared_embedding"):

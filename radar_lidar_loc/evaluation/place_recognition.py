@@ -53,7 +53,9 @@ class PlaceRecognitionEvalConfig:
     query (0 = none). sequence, sequence_step: scans per sequence (0 = none, else >= 2) and scans
     between two used ones. weights, tracking_weights: place-recognition and tracking weights
     ("" = the shipped ones). lidar_query_spacing_m: spacing (m) of the query drive's lidar
-    submaps (the map builder's keyframe spacing).
+    submaps (the map builder's keyframe spacing). search: the shared embedding's keyframe
+    descriptor search (`GlobalLocalizerConfig.search`: auto, exact or approximate), for every row
+    that searches descriptors (L2L, R2R, R2L, the sequence and the verification).
     """
 
     threshold_m: float = 3.0
@@ -64,6 +66,7 @@ class PlaceRecognitionEvalConfig:
     weights: str = ""
     tracking_weights: str = ""
     lidar_query_spacing_m: float = 2.0
+    search: str = "auto"
 
     def __post_init__(self) -> None:
         # The messages name the command's options: that is where these values come from.
@@ -79,6 +82,10 @@ class PlaceRecognitionEvalConfig:
                                 f"{self.sequence_step}")
         if not self.lidar_query_spacing_m > 0:
             raise BadInputError(f"lidar_query_spacing_m must be positive, got {self.lidar_query_spacing_m}")
+        from radar_lidar_loc.place_recognition.index import SEARCH_MODES
+
+        if self.search not in SEARCH_MODES:
+            raise BadInputError(f"--search must be one of {', '.join(SEARCH_MODES)}, got {self.search!r}")
 
 
 @dataclass
@@ -91,7 +98,8 @@ class PlaceRecognitionResult:
     latency_ms: method -> per-query time (ms, radar conversion included); conversion_ms: per
     radar query, its ring x sector image; scan_context_occupancy_r2l: Recall@1 (%) of Scan Context
     on the lidar occupancy image (row R2L*); sequence, verification: the additions (None when
-    not run); descriptor_dim: the embedding's descriptor length.
+    not run); descriptor_dim: the embedding's descriptor length; search: the keyframe descriptor
+    search used ('exact' or 'approximate'), search_note: which and why (`index.open_index`).
     """
 
     name: str
@@ -107,6 +115,8 @@ class PlaceRecognitionResult:
     sequence: dict | None
     verification: dict | None
     descriptor_dim: int
+    search: str = "exact"
+    search_note: str = ""
 
     def to_json(self) -> dict:
         """The JSON of `rll eval place-recognition` (contract 3, `sequence`, `verification`)."""
@@ -114,6 +124,7 @@ class PlaceRecognitionResult:
             "threshold_m": float(self.threshold_m),
             "n_database": int(self.n_database),
             "n_queries": int(self.queries["R2L"]),
+            "search": self.search,
             "methods": self.recall,
             "query_ms": {k: round(float(np.median(v)), 3) for k, v in self.latency_ms.items()},
         }
@@ -162,6 +173,8 @@ class PlaceRecognitionResult:
             lines.append(f"{'R2L+v':6}{'':>14}{v['R2L']:>18.2f}   {v['queries']} (+v: top {v['candidates']} verified "
                          f"by the tracking matcher; answered {v['answered_pct']:.1f}%, precision "
                          f"{v['precision_pct']:.1f}%, median {v['query_ms']:.0f} ms)")
+        if self.search_note:
+            lines.append(f"descriptor search: {self.search_note}")
         for k, v in self.latency_ms.items():
             lines.append(f"query latency {k}: median {np.median(v):.2f} ms, p95 {np.percentile(v, 95):.2f} ms "
                          f"(incl. radar ring x sector {np.median(self.conversion_ms):.2f} ms)")
@@ -181,7 +194,8 @@ class PlaceRecognitionPipeline:
 
     def run(self, progress: bool = True) -> PlaceRecognitionResult:
         """Run every row; progress bars on stderr."""
-        from radar_lidar_loc.place_recognition.localizer import EmbeddingModel, GlobalLocalizer
+        from radar_lidar_loc.place_recognition.index import open_index
+        from radar_lidar_loc.place_recognition.localizer import EmbeddingModel, GlobalLocalizer, GlobalLocalizerConfig
 
         cfg, store, session = self.config, self.store, self.session
         kd = store.keyframe_data()
@@ -194,13 +208,17 @@ class PlaceRecognitionPipeline:
 
             verifier = make_verifier(store, LocalizerConfig(weights=cfg.tracking_weights),
                                      session.info.base_to_radar)
-        gl = GlobalLocalizer(store, cfg.weights or None, verifier=verifier)
+        gl_cfg = GlobalLocalizerConfig(search=cfg.search)
+        gl = GlobalLocalizer(store, cfg.weights or None, gl_cfg, verifier=verifier)
         model: EmbeddingModel = gl.model
         mcfg = model.config
         if kd.occupancy.shape[1:] != (mcfg.rings, mcfg.sectors):
             raise BadInputError(f"map keyframe images are {kd.occupancy.shape[1:]}, the weights expect "
                                 f"{(mcfg.rings, mcfg.sectors)}")
         _, radar_db_desc = model.describe(kd.radar)
+        # R2R's database (the map drive's radar images) is searched the same way, in memory.
+        radar_index = open_index(radar_db_desc, cfg.search, gl_cfg.approximate_min_keyframes,
+                                 gl_cfg.approximate_rerank).index
 
         r_xy, r_img, conv_ms, r_stamps = _radar_queries(session, cfg.max_queries, mcfg.rings, mcfg.sectors,
                                                         mcfg.max_range_m, progress)
@@ -233,11 +251,11 @@ class PlaceRecognitionPipeline:
         latency["scan_context"] = ms_sc + conv_ms
         # Shared embedding
         if len(l_xy):
-            i, _ = _embedding(model, gl.index.descriptors, l_occ)
+            i, _ = _embedding(model, gl.index, l_occ)
             curves["L2L"]["Shared embedding"] = err(i, l_xy)
-        i, _ = _embedding(model, radar_db_desc, r_img)
+        i, _ = _embedding(model, radar_index, r_img)
         curves["R2R"]["Shared embedding"] = err(i, r_xy)
-        i, ms_se = _embedding(model, gl.index.descriptors, r_img)
+        i, ms_se = _embedding(model, gl.index, r_img)
         curves["R2L"]["Shared embedding"] = err(i, r_xy)
         latency["shared_embedding"] = ms_se + conv_ms
 
@@ -253,15 +271,20 @@ class PlaceRecognitionPipeline:
             queries={"L2L": len(l_xy), "R2R": len(r_xy), "R2L": len(r_xy)}, radar_left_out=int((~r_keep).sum()),
             recall=recall, curves=curves, latency_ms=latency, conversion_ms=conv_ms,
             scan_context_occupancy_r2l=_recall(sc_r2l_occ, th), sequence=sequence, verification=verification,
-            descriptor_dim=gl.index.dim)
+            descriptor_dim=gl.index.dim, search=gl.index.backend, search_note=gl.search_note)
 
 
-def search_scaling(dim: int, max_km: float, spacing_m: float = 2.0) -> list[tuple[float, dict]]:
-    """Exact descriptor search time on synthetic databases of 1, 10 and `max_km` km of keyframes
-    every `spacing_m` (m): (km, `place_recognition.index.benchmark_search`'s figures) each."""
-    from radar_lidar_loc.place_recognition.index import benchmark_search
+def search_scaling(dim: int, max_km: float, spacing_m: float = 2.0,
+                   approximate: bool = True) -> list[tuple[float, dict]]:
+    """Descriptor search time on synthetic keyframe databases of 1, 10 and `max_km` km of keyframes
+    every `spacing_m` (m), exact and (with `approximate` and FAISS installed) approximate: (km,
+    `place_recognition.scaling.benchmark_search`'s figures) each."""
+    from radar_lidar_loc.place_recognition.approximate import faiss_available
+    from radar_lidar_loc.place_recognition.scaling import benchmark_search
 
-    return [(km, benchmark_search(int(km * 1000.0 / spacing_m), dim)) for km in sorted({1.0, 10.0, float(max_km)})]
+    ann = approximate and faiss_available()
+    return [(km, benchmark_search(int(km * 1000.0 / spacing_m), dim, approximate=ann))
+            for km in sorted({1.0, 10.0, float(max_km)})]
 
 
 # ----------------------------------------------------------------------------------- the rows
@@ -327,11 +350,9 @@ def _scan_context(db_imgs: np.ndarray, q_imgs: np.ndarray) -> tuple[np.ndarray, 
     return idx, ms
 
 
-def _embedding(model, db_desc: np.ndarray, q_imgs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Top-1 index per query and per-query ms (network + descriptor + exact search)."""
-    from radar_lidar_loc.place_recognition.index import DescriptorIndex
-
-    index = DescriptorIndex(db_desc)
+def _embedding(model, index, q_imgs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Top-1 index per query and per-query ms (network + descriptor + search in `index`, a
+    `place_recognition.index.DescriptorIndex`)."""
     idx, ms = np.zeros(len(q_imgs), dtype=np.int64), np.zeros(len(q_imgs))
     for i, q in enumerate(q_imgs):
         t0 = time.perf_counter()

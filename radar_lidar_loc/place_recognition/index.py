@@ -1,21 +1,23 @@
-"""Exact nearest-neighbour search over place descriptors, and their cache in a map store.
+"""Nearest-neighbour search over place descriptors, exact or approximate, and their cache in a map store.
 
-Descriptors are unit-norm, so the squared Euclidean distance is ``2 - 2 q.x``: one matrix-vector
-product over the database (float32) and a partial sort give the exact top-k. The cost grows
-linearly with the database: about 1 GFLOP/s-bound, i.e. sub-millisecond for a 1 km map (500
-keyframes at 2 m) and a few milliseconds for 100 km (50 000 keyframes, 200 MB of descriptors);
-see docs/place_recognition.md for measurements.
+Descriptors are unit-norm, so the squared Euclidean distance is ``2 - 2 q.x``. The exact search is
+one matrix-vector product over the database (float32) and a partial sort: linear in the database,
+memory-bandwidth bound (~0.03 ms for a 1 km map of 500 keyframes at 2 m, 8-17 ms for 100 km,
+~150 ms for 1000 km). Above `GlobalLocalizerConfig.approximate_min_keyframes` (or when asked),
+`open_index` adds an approximate index (`approximate.py`, FAISS): its candidates are re-ranked
+with the exact descriptors. The exact search stays the reference (`DescriptorIndex.search_exact`)
+and what small maps use. Measurements: docs/place_recognition.md, "Scaling".
 
 Cache (docs/contracts.md §2): ``MAP/keyframes/descriptors_<weightshash>.npz`` (allow_pickle=False)
 holding ``ids`` (K,) int64, ``descriptors`` (K, D) float32 and ``embeddings`` (K, rings, sectors)
 float16 (for yaw estimation), plus ``source_sha`` (a hash of the keyframe images they came from,
-so a rebuilt map invalidates the cache).
+so a rebuilt map invalidates the cache); the approximate index's file beside it
+(``descriptor_index_<weightshash>.faiss`` and ``.json``, `approximate.py`).
 """
 
 from __future__ import annotations
 
 import hashlib
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,18 +25,40 @@ import numpy as np
 
 from radar_lidar_loc.atomic_files import atomic_path
 from radar_lidar_loc.errors import BadInputError
+from radar_lidar_loc.place_recognition import approximate as approx
+
+SEARCH_MODES = ("auto", "exact", "approximate")
+DEFAULT_RERANK = 200
+# 10 000 keyframes (20 km at 2 m): the exact search takes ~0.4-1 ms there (more on a loaded CPU),
+# the approximate one ~0.3 ms; from there on the exact one grows ~10x faster with the map
+# (docs/place_recognition.md, "Scaling").
+DEFAULT_MIN_KEYFRAMES = 10_000
 
 
 class DescriptorIndex:
-    """Exact top-k search by Euclidean distance over (K, D) unit-norm descriptors."""
+    """Top-k search by Euclidean distance over (K, D) unit-norm descriptors.
 
-    def __init__(self, descriptors: np.ndarray) -> None:
+    Without `approximate`: exact. With it (an `approximate.ApproximateIndex` over the same
+    descriptors): its best max(`rerank`, k) candidates are re-ranked by their exact distance, so
+    the distances are exact and the answer is the exact one whenever the exact top-k are among the
+    candidates. `search_exact` / `search_batch_exact` are always exact (the reference).
+    """
+
+    def __init__(self, descriptors: np.ndarray, approximate: approx.ApproximateIndex | None = None,
+                 rerank: int = DEFAULT_RERANK) -> None:
         d = np.ascontiguousarray(descriptors, dtype=np.float32)
         if d.ndim != 2 or len(d) == 0:
             raise BadInputError(f"descriptor index needs a non-empty (K, D) array, got shape {d.shape}")
         if not np.all(np.isfinite(d)):
             raise BadInputError("descriptor index holds non-finite values: recompute the descriptors")
+        if approximate is not None and (approximate.ntotal, approximate.dim) != d.shape:
+            raise BadInputError(f"the approximate index holds {approximate.ntotal} x {approximate.dim} "
+                                f"descriptors, the database {d.shape[0]} x {d.shape[1]}")
+        if rerank < 1:
+            raise BadInputError(f"rerank must be >= 1, got {rerank}")
         self.descriptors = d
+        self.approximate = approximate
+        self.rerank = int(rerank)
 
     def __len__(self) -> int:
         return len(self.descriptors)
@@ -43,11 +67,36 @@ class DescriptorIndex:
     def dim(self) -> int:
         return self.descriptors.shape[1]
 
-    def search(self, query: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
-        """(indices (k,), Euclidean distances (k,)) of the k nearest descriptors, nearest first."""
+    @property
+    def backend(self) -> str:
+        """'exact' or 'approximate': what `search` uses."""
+        return "exact" if self.approximate is None else "approximate"
+
+    def bytes_per_keyframe(self) -> float:
+        """Memory of the search per keyframe: the float32 descriptors, plus the approximate index
+        (its codes and its share of the PCA and codebooks)."""
+        extra = self.approximate.serialized_bytes() / len(self) if self.approximate is not None else 0.0
+        return float(self.descriptors.itemsize * self.dim + extra)
+
+    def _query(self, query: np.ndarray) -> np.ndarray:
         q = np.asarray(query, dtype=np.float32).reshape(-1)
         if q.shape[0] != self.dim:
             raise BadInputError(f"query descriptor has {q.shape[0]} values, the index {self.dim}")
+        return q
+
+    def search(self, query: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """(indices (k,), Euclidean distances (k,)) of the k nearest descriptors, nearest first."""
+        q = self._query(query)
+        if self.approximate is None:
+            return self._exact(q, k)
+        cand = self.approximate.candidates(q[None], max(self.rerank, k))[0]
+        return self._rerank(q, cand, k)
+
+    def search_exact(self, query: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """`search` by the exact search, whatever the backend."""
+        return self._exact(self._query(query), k)
+
+    def _exact(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         sq = np.maximum(2.0 - 2.0 * (self.descriptors @ q), 0.0)
         k = int(min(max(k, 1), len(sq)))
         if k < len(sq):
@@ -57,8 +106,28 @@ class DescriptorIndex:
         order = part[np.argsort(sq[part], kind="stable")]
         return order, np.sqrt(sq[order])
 
+    def _rerank(self, q: np.ndarray, cand: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The k of the candidates nearest by exact distance (ties: the lower index first)."""
+        cand = np.unique(cand[cand >= 0])
+        sq = np.maximum(2.0 - 2.0 * (self.descriptors[cand] @ q), 0.0)
+        order = np.argsort(sq, kind="stable")[:max(k, 1)]
+        return cand[order], np.sqrt(sq[order])
+
     def search_batch(self, queries: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Batched `search`: (Q, D) -> (indices (Q, k), distances (Q, k))."""
+        if self.approximate is None:
+            return self.search_batch_exact(queries, k)
+        q = np.ascontiguousarray(queries, dtype=np.float32).reshape(-1, self.dim)
+        cands = self.approximate.candidates(q, max(self.rerank, k))
+        k = int(min(max(k, 1), len(self)))
+        idx, dist = np.zeros((len(q), k), dtype=np.int64), np.zeros((len(q), k), dtype=np.float32)
+        for i in range(len(q)):
+            ii, dd = self._rerank(q[i], cands[i], k)
+            idx[i, :len(ii)], dist[i, :len(dd)] = ii, dd
+        return idx, dist
+
+    def search_batch_exact(self, queries: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """`search_batch` by the exact search, whatever the backend."""
         q = np.asarray(queries, dtype=np.float32)
         sq = np.maximum(2.0 - 2.0 * (q @ self.descriptors.T), 0.0)
         k = int(min(max(k, 1), sq.shape[1]))
@@ -70,6 +139,61 @@ class DescriptorIndex:
         order = np.argsort(vals, axis=1, kind="stable")
         idx = np.take_along_axis(part, order, axis=1)
         return idx, np.sqrt(np.take_along_axis(sq, idx, axis=1))
+
+
+@dataclass
+class OpenedIndex:
+    """`open_index`'s answer: the index, the .faiss file it was read from or written to (None:
+    exact, or in memory only), and a line saying which search and why."""
+
+    index: DescriptorIndex
+    file: Path | None
+    note: str
+
+
+def open_index(descriptors: np.ndarray, search: str = "auto", min_keyframes: int = DEFAULT_MIN_KEYFRAMES,
+               rerank: int = DEFAULT_RERANK, keyframes_dir: str | Path | None = None, weights_hash: str = "",
+               source_sha: str = "") -> OpenedIndex:
+    """The `DescriptorIndex` for a map's keyframe descriptors.
+
+    search: "exact"; "approximate" (FAISS; `BadInputError` when it is not installed or the map has
+    fewer than `approximate.MIN_KEYFRAMES` keyframes); "auto": approximate from `min_keyframes`
+    keyframes on when FAISS is installed, else exact. The approximate index is read from
+    `keyframes_dir` (its file keyed by `weights_hash`, checked against the descriptors and
+    `source_sha`, `approximate.load_index`), or built and written there (when writable); without a
+    `keyframes_dir` it is built in memory.
+    """
+    if search not in SEARCH_MODES:
+        raise BadInputError(f"search must be one of {SEARCH_MODES}, got {search!r}")
+    d = np.ascontiguousarray(descriptors, dtype=np.float32)
+    n = len(d)
+    if search == "exact":
+        return OpenedIndex(DescriptorIndex(d, rerank=rerank), None, "exact search (asked for)")
+    if search == "auto":
+        if n < min_keyframes:
+            return OpenedIndex(DescriptorIndex(d, rerank=rerank), None,
+                               f"exact search ({n} keyframes, below the {min_keyframes} of the approximate one)")
+        if not approx.faiss_available():
+            return OpenedIndex(DescriptorIndex(d, rerank=rerank), None,
+                               f"exact search: {n} keyframes would take the approximate one, but FAISS is not "
+                               "installed (pip install faiss-cpu, or radar_lidar_loc[scale])")
+    why = "asked for" if search == "approximate" else f"{n} keyframes >= {min_keyframes}"
+    kdir = Path(keyframes_dir) if keyframes_dir is not None else None
+    ann, file, how = None, None, "built in memory"
+    if kdir is not None:
+        ann, reason = approx.load_index(kdir, weights_hash, d, source_sha)
+        if ann is not None:
+            file, how = approx.index_paths(kdir, weights_hash)[0], reason
+        else:
+            how = f"rebuilt ({reason})" if reason else "built"
+    if ann is None:
+        ann = approx.ApproximateIndex.build(d)
+        how += f" in {ann.build_s:.1f} s"
+        if kdir is not None:
+            file = approx.save_index(kdir, weights_hash, ann, d, source_sha)
+            how += f", written to {file}" if file is not None else ", not written (the map directory is read-only)"
+    return OpenedIndex(DescriptorIndex(d, ann, rerank), file,
+                       f"approximate search ({why}; FAISS {ann.factory}, exact re-ranking of {rerank}): {how}")
 
 
 @dataclass
@@ -117,21 +241,3 @@ def save_cache(keyframes_dir: str | Path, weights_hash: str, cache: DescriptorCa
     except OSError:
         return None
     return path
-
-
-def benchmark_search(n_database: int, dim: int = 1024, n_queries: int = 50, k: int = 10,
-                     seed: int = 0) -> dict[str, float]:
-    """Median / p95 search time (ms) of `DescriptorIndex` over a synthetic database of random
-    unit-norm descriptors (n_database x dim, e.g. 100 km of keyframes every 2 m = 50 000)."""
-    rng = np.random.default_rng(seed)
-    db = rng.standard_normal((n_database, dim), dtype=np.float32)
-    db /= np.linalg.norm(db, axis=1, keepdims=True)
-    index = DescriptorIndex(db)
-    q = db[rng.integers(0, n_database, n_queries)] + 0.05 * rng.standard_normal((n_queries, dim), dtype=np.float32)
-    times = []
-    for row in q:
-        t0 = time.perf_counter()
-        index.search(row, k)
-        times.append((time.perf_counter() - t0) * 1e3)
-    return {"n_database": float(n_database), "median_ms": float(np.median(times)),
-            "p95_ms": float(np.percentile(times, 95)), "memory_mb": db.nbytes / 1e6}

@@ -1,8 +1,9 @@
 """Global localization without a prior: a radar scan -> a pose on the lidar map, with confidence.
 
 Pipeline (docs/place_recognition.md): radar scan -> ring x sector image (radar frame) -> shared
-U-Net embedding -> |FFT2| descriptor -> exact top-k among the map's keyframe descriptors (lidar
-submaps, cached in the map store keyed by the weights' hash) -> yaw of each candidate from the
+U-Net embedding -> |FFT2| descriptor -> top-k among the map's keyframe descriptors (lidar
+submaps, cached in the map store keyed by the weights' hash; exact search, or FAISS with exact
+re-ranking on large maps: `index.open_index`) -> yaw of each candidate from the
 circular correlation of the embeddings -> a confidence test (distance and distinctiveness of the
 best match against the best candidate elsewhere on the map) -> pose and covariance.
 
@@ -25,6 +26,7 @@ from radar_lidar_loc.errors import BadInputError, BadMapError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.nn import weights as weight_io
 from radar_lidar_loc.place_recognition import index as pr_index
+from radar_lidar_loc.place_recognition.approximate import MIN_KEYFRAMES
 from radar_lidar_loc.place_recognition.descriptors import estimate_yaw
 from radar_lidar_loc.radar import PolarScan
 
@@ -45,6 +47,11 @@ class GlobalLocalizerConfig:
         candidates is added on top.
     softmax_temperature: turns descriptor distances into candidate weights for that spread.
     unconfident_sigma_xy_m, unconfident_sigma_yaw_deg: what an unconfident answer reports.
+    search: the keyframe descriptor search: auto (exact below approximate_min_keyframes, the
+        approximate FAISS index from there on when FAISS is installed), exact, or approximate.
+    approximate_min_keyframes: map size (keyframes) from which auto takes the approximate search.
+    approximate_rerank: candidates of the approximate index re-ranked by their exact distance (at
+        least top_k).
     """
 
     # 40: the verifier's 15 distinct places (2 m apart) come from it (docs/place_recognition.md).
@@ -57,10 +64,21 @@ class GlobalLocalizerConfig:
     softmax_temperature: float = 0.02
     unconfident_sigma_xy_m: float = 100.0
     unconfident_sigma_yaw_deg: float = 180.0
+    search: str = "auto"
+    approximate_min_keyframes: int = pr_index.DEFAULT_MIN_KEYFRAMES
+    approximate_rerank: int = pr_index.DEFAULT_RERANK
 
     def __post_init__(self) -> None:
         if self.top_k < 1:
             raise BadInputError(f"parameter 'top_k' must be >= 1, got {self.top_k}")
+        if self.search not in pr_index.SEARCH_MODES:
+            raise BadInputError(f"parameter 'search' must be one of {', '.join(pr_index.SEARCH_MODES)}, "
+                                f"got {self.search!r}")
+        if self.approximate_min_keyframes < MIN_KEYFRAMES:
+            raise BadInputError(f"parameter 'approximate_min_keyframes' must be >= {MIN_KEYFRAMES}, got "
+                                f"{self.approximate_min_keyframes}")
+        if self.approximate_rerank < 1:
+            raise BadInputError(f"parameter 'approximate_rerank' must be >= 1, got {self.approximate_rerank}")
         for name in ("max_descriptor_distance", "max_ratio", "separation_m", "sigma_xy_m", "sigma_yaw_deg",
                      "softmax_temperature", "unconfident_sigma_xy_m", "unconfident_sigma_yaw_deg"):
             if not getattr(self, name) > 0:
@@ -207,22 +225,28 @@ class GlobalLocalizer:
             raise BadMapError(f"map keyframes are inconsistent: {len(ids)} ids, poses {poses.shape}, "
                               f"images {images.shape}")
         self.ids, self.poses = ids, poses
-        self.embeddings, descriptors, self.cache_file = self._database(map_store, ids, images)
-        self.index = pr_index.DescriptorIndex(descriptors)
-
-    def _database(self, map_store, ids, images) -> tuple[np.ndarray, np.ndarray, Path | None]:
-        """Keyframe embeddings and descriptors: from the map's cache, or computed and cached."""
         src = pr_index.images_sha(images)
         mdir = _map_dir(map_store)
-        kdir = mdir / "keyframes" if mdir is not None else None
-        if kdir is not None and kdir.is_dir():
+        kdir = mdir / "keyframes" if mdir is not None and (mdir / "keyframes").is_dir() else None
+        self.embeddings, descriptors, self.cache_file = self._database(kdir, ids, images, src)
+        cfg = self.config
+        opened = pr_index.open_index(descriptors, cfg.search, cfg.approximate_min_keyframes,
+                                     cfg.approximate_rerank, kdir, self.model.hash, src)
+        self.index = opened.index
+        # The approximate index's file in the map store (None: exact search, or in memory only) and
+        # a line saying which search this is and why (the node logs it).
+        self.index_file, self.search_note = opened.file, opened.note
+
+    def _database(self, kdir: Path | None, ids, images, src: str) -> tuple[np.ndarray, np.ndarray, Path | None]:
+        """Keyframe embeddings and descriptors: from the map's cache, or computed and cached."""
+        if kdir is not None:
             cache = pr_index.load_cache(kdir, self.model.hash, src)
             if cache is not None and np.array_equal(cache.ids, ids):
                 path = pr_index.cache_path(kdir, self.model.hash)
                 return cache.embeddings.astype(np.float32), cache.descriptors, path
         emb, desc = self.model.describe(images)
         written = None
-        if kdir is not None and kdir.is_dir():
+        if kdir is not None:
             written = pr_index.save_cache(kdir, self.model.hash, pr_index.DescriptorCache(ids, desc, emb, src))
         return emb, desc, written
 

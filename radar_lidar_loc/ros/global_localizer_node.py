@@ -124,6 +124,7 @@ class GlobalLocalizerNode:
         self.diag.set("bad_tiles", 0)
         self.diag.set("keyframes", len(self.localizer))
         self.diag.set("weights_hash", self.localizer.model.hash)
+        self.diag.set("search", self.localizer.index.backend)
         self.diag.set("verify_candidates", self.cfg.tracking.verification.candidates if self.cfg.verify else 0)
         self._status(*self._last_status)
         self.pub = self.node.create_publisher(PoseWithCovarianceStamped, "/global_localization/pose", latched_qos())
@@ -144,7 +145,7 @@ class GlobalLocalizerNode:
             self.node.create_subscription(Odometry, "/odom", self._on_odom, ODOM_QOS)
         self.node.get_logger().info(
             f"global_localizer: {len(self.localizer)} keyframes from {self.cfg.map_dir}, weights "
-            f"{self.localizer.model.path.name} ({self.localizer.model.hash}), ready in "
+            f"{self.localizer.model.path.name} ({self.localizer.model.hash}), {self.localizer.search_note}; ready in "
             f"{time.perf_counter() - t0:.1f} s; waiting for /radar/polar")
 
     # ------------------------------------------------------------------ input
