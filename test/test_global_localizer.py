@@ -344,12 +344,14 @@ def _damage_tiles_the_verifier_needs(mdir: Path, scan_png: Path) -> tuple[str, s
     first place: its map window is read first) and truncate the nearest other tile that window
     covers. Returns (garbage tile id, truncated tile id)."""
     from radar_lidar_loc.mapping import MapStore
+    from radar_lidar_loc.mapping.tiles import parse_tile_id, tile_id
     from radar_lidar_loc.radar import PolarScan
     from radar_lidar_loc.tracking.localizer import LocalizerConfig
 
     store = MapStore(mdir)
     gp = GlobalLocalizer(store).localize(PolarScan.from_oxford_png(scan_png))  # descriptors only
-    first = store._index[store.grid.tile_of(gp.pose.x, gp.pose.y)]
+    first = tile_id(*store.grid.tile_of(gp.pose.x, gp.pose.y))
+    assert store.has_tile(first), first
     # The matcher's map window at a place: a square of this half-width around it, at any yaw, so
     # every tile closer than that to the place is read.
     m = LocalizerConfig().matcher
@@ -361,7 +363,7 @@ def _damage_tiles_the_verifier_needs(mdir: Path, scan_png: Path) -> tuple[str, s
         dy = max(ij[1] * t - gp.pose.y, 0.0, gp.pose.y - (ij[1] + 1) * t)
         return math.hypot(dx, dy)
 
-    near = sorted((distance(ij), tid) for ij, tid in store._index.items() if tid != first)
+    near = sorted((distance(parse_tile_id(tid)), tid) for tid in store.tile_ids if tid != first)
     assert near and near[0][0] < 0.5 * reach, (near, reach)
     second = near[0][1]
     garbage = store.tile_path(first)
