@@ -86,7 +86,7 @@ def _live_run(query: Path, map_dir: Path, run_dir: Path, rate: float) -> tuple[P
     """Nodes as separate processes, the player, the recorder; returns the recorder's CSV path and
     the run's duration (s). The recorder also records the live topics into `run_dir/live_topics`."""
     from radar_lidar_loc.datasets.session import Session
-    from radar_lidar_loc.ros.launching import ProcessGroup, ros_environment
+    from radar_lidar_loc.ros.launching import READY_LOGS, ProcessGroup, ros_environment
 
     info = Session(query).info
     ext = info.base_to_radar
@@ -108,8 +108,7 @@ def _live_run(query: Path, map_dir: Path, run_dir: Path, rate: float) -> tuple[P
         group.start_module("recorder", "radar_lidar_loc.ros.pose_recorder",
                            [str(prefix), "--bag", str(run_dir / LIVE_TOPICS_DIR), "--ros-args", *sim_time])
         # Each node's start-up line once it has loaded what it needs.
-        ready = {"map_server": "tiles, /map", "global_localizer": "ready in", "tracker": "listening on /radar/polar",
-                 "recorder": "recorder ready"}
+        ready = {**READY_LOGS, "recorder": "recorder ready"}
         for name, needle in ready.items():
             group.wait_for_log(name, needle, timeout_s=180)
         print(f"[demo] nodes ready after {time.monotonic() - t0:.1f} s; replaying {query.name} at {rate}x with /clock")

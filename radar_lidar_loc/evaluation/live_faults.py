@@ -38,7 +38,6 @@ from radar_lidar_loc.errors import RllError
 from radar_lidar_loc.geometry import wrap_angle
 
 NODES = ("map_server", "global_localizer", "tracker")
-READY = {"map_server": "tiles, /map", "global_localizer": "ready in", "tracker": "listening on /radar/polar"}
 WRONG_M, CONFIDENT_STD_M = 3.0, 1.0
 
 
@@ -81,7 +80,7 @@ def run_live(session: Path, map_dir: Path, out_dir: Path, cfg: LiveRunConfig) ->
     also written to `out_dir/live.json` (the recording to `out_dir/replay.json`, logs to
     `out_dir/logs`)."""
     from radar_lidar_loc.datasets.session import Session
-    from radar_lidar_loc.ros.launching import ProcessGroup, ros_environment
+    from radar_lidar_loc.ros.launching import READY_LOGS, ProcessGroup, ros_environment
 
     out_dir.mkdir(parents=True, exist_ok=True)
     ext = Session(session).info.base_to_radar
@@ -100,7 +99,7 @@ def run_live(session: Path, map_dir: Path, out_dir: Path, cfg: LiveRunConfig) ->
         for n in nodes:
             group.start_module(n, modules[n], args[n])
         for n in nodes:
-            group.wait_for_log(n, READY[n], timeout_s=180)
+            group.wait_for_log(n, READY_LOGS[n], timeout_s=180)
         for k in range(cfg.cpu_hogs):
             group.start(f"cpu_hog{k}", [sys.executable, "-c", "while True: pass"])
         replay_args = [str(session), str(replay_json), "--rate", str(cfg.rate), "--loops", str(cfg.loops)]

@@ -21,6 +21,11 @@ from pathlib import Path
 from radar_lidar_loc.errors import RllError
 
 FASTDDS_PROFILE = "fastdds_large_messages.xml"
+# The start-up line each node logs once it serves (`ProcessGroup.wait_for_log` waits for it): the
+# one definition the demo, the fault runs and the tests use. The map server serves /map/local
+# before its bounded whole-map /map is ready, so its line says that.
+READY_LOGS = {"map_server": "tiles, serving /map/local", "global_localizer": "ready in",
+              "tracker": "listening on /radar/polar"}
 
 
 def profile_path() -> Path:
