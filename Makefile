@@ -21,8 +21,8 @@ $(STAMP): requirements-dev.txt setup.py pyproject.toml
 	$(PY) -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
-# The fast tier: unit tests and the essential multi-process tests (6 min 41 s on the quiet
-# 2-core machine).
+# The fast tier: unit tests and the essential multi-process tests (8 min 10 s from a fresh clone
+# on the quiet 2-core machine, 2026-12-18; the slow tier 8 min 57 s).
 test: setup
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q --durations=15 test -m "not heavy and not live_load"
