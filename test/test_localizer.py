@@ -397,3 +397,22 @@ def test_a_match_flat_along_a_street_informs_only_across_it():
     assert flat[0, 0] == pytest.approx(UNINFORMATIVE_VAR_M2) and flat[0, 2] == pytest.approx(0.0)
     assert flat[1, 1] == pytest.approx(0.04) and flat[2, 2] == pytest.approx(1e-4)
     assert np.array_equal(informative_part(r, 0.0), r) and np.allclose(informative_part(r * 0.01, 1.5), r * 0.01)
+
+
+def test_prepare_next_fetches_the_next_window_between_scans(world):
+    """With `prepare_next` after every scan, `process` never fetches a window after the first one:
+    each new window was embedded between scans, and the track is as good."""
+    rng = np.random.default_rng(3)
+    truth = drive(30, Pose2(200.0, 300.0, 0.0))  # 2 m a scan: a new window every ~8 scans
+    odom = noisy_odometry(truth, rng)
+    loc = make_localizer(world)
+    loc.set_initial_pose(truth[0], np.diag([0.04, 0.04, 1e-4]))
+    m = loc.scan_matcher.matcher
+    in_process = prepared = 0
+    for i, (t, o) in enumerate(zip(truth, odom, strict=True)):
+        before = m.windows_embedded
+        res = loc.process(RadarFrame(i * 250_000_000, radar_scan(world, t @ E, i * 250_000, rng), None, o))
+        in_process += (m.windows_embedded - before) if i > 0 else 0
+        prepared += int(loc.prepare_next())
+        assert res.pose.distance(t) < 0.4
+    assert in_process == 0 and prepared >= 3

@@ -103,7 +103,7 @@ def test_bad_inputs_are_rejected(world):
     m = Matcher(RawEmbedder())
     with pytest.raises(BadInputError, match="no map window"):
         m.match(np.zeros((256, 256), np.float32), Pose2())
-    with pytest.raises(BadInputError, match="384 x 384"):
+    with pytest.raises(BadInputError, match="at least 258 pixels"):
         m.set_map(np.zeros((100, 100), np.float32), Pose2())
     p = Pose2(300.0, 300.0, 0.0)
     m.set_map(window(world, p, 384), p)
@@ -231,3 +231,30 @@ def test_best_candidate_on_the_border_is_at_edge(world):
     inside.set_map(window(world, predicted, 384), predicted)
     ok = inside.match(window(world, predicted @ Pose2(2.0, 1.0, 0.0), 256), predicted)
     assert not ok.at_edge and abs(ok.offset[0] - 2.0) < 0.3
+
+
+def test_an_embedded_scan_matches_as_its_bev_and_shares_the_radar_side(world):
+    m = Matcher(RawEmbedder())
+    p = Pose2(300.0, 300.0, 0.2)
+    m.set_map(window(world, p, 384), p)
+    bev = window(world, p @ Pose2(1.0, -0.5, 0.01), 256)
+    predicted = p @ Pose2(0.3, 0.2, 0.0)
+    direct = m.match(bev, predicted)
+    scan = m.embed_scan(bev)
+    again = m.match(scan, predicted)
+    assert np.array_equal(direct.offset, again.offset) and np.array_equal(direct.covariance, again.covariance)
+    side = scan.side(0.1, (0.05, -0.1))
+    assert scan.side(0.1, (0.05, -0.1)) is side  # the same placement: computed once
+
+
+def test_a_smaller_window_reaches_as_far_as_its_margin(world):
+    m = Matcher(RawEmbedder())
+    p = Pose2(300.0, 300.0, 0.0)
+    m.set_map(window(world, p, 288), p)  # 16 px of margin around the 256 px canvas: 7.5 m of reach
+    assert m.reach_m() == pytest.approx(7.5)
+    assert not m.needs_map(p @ Pose2(7.0, -7.0, 0.0)) and m.needs_map(p @ Pose2(8.0, 0.0, 0.0))
+    truth = p @ Pose2(6.5, 1.0, 0.0)
+    r = m.match(window(world, truth, 256), p @ Pose2(7.0, 0.5, 0.0))
+    assert r.pose.distance(truth) < 0.5
+    m.set_map(window(world, p, 384), p)
+    assert m.reach_m() == pytest.approx(MatcherConfig().reanchor_distance_m)

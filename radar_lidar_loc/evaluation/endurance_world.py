@@ -144,6 +144,7 @@ def stream_drive(gen, localizer, nodes: list[int], day: int, length_m: float, cf
         was_init, was_lost, r0 = localizer.initialized, localizer.lost, localizer.relocalizations
         res = localizer.process(RadarFrame(stamp_us * 1000, scan, truth, Pose2.from_array(odom[k])))
         te = time.perf_counter()
+        localizer.prepare_next()  # between scans, as the tracker node does after publishing
         sim[k], lat[k] = (tl - ts) * 1e3, (te - tl) * 1e3
         reloc[k] = localizer.relocalizations > r0
         first[k] = not was_init and localizer.initialized

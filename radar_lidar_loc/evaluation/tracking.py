@@ -266,6 +266,7 @@ class TrackingPipeline:
             for m, loc in locs.items():
                 was = loc.initialized
                 res = results[m] = loc.process(frame)
+                loc.prepare_next()  # as the tracker node does after publishing (not in runtime_ms)
                 rec = records[m]
                 if res is None:
                     rec.lost += 1

@@ -21,8 +21,14 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
 
 def set_threads(n: int | None = None) -> None:
-    """Limit torch's CPU threads (default: env RLL_TORCH_THREADS or 1; the target has 2 cores)."""
+    """The CPU settings for running the networks: torch's threads limited (default: env
+    RLL_TORCH_THREADS or 1; the target has 2 cores), and freed buffers kept in the heap
+    (`heap.keep_freed_memory`)."""
     import torch
+
+    from radar_lidar_loc.heap import keep_freed_memory
+
+    keep_freed_memory()
 
     n = n or int(os.environ.get("RLL_TORCH_THREADS", "1"))
     torch.set_num_threads(n)

@@ -375,6 +375,10 @@ class TrackerNode:
         if self._tf is not None and odom is not None:
             self._publish_tf(res.pose @ odom.inverse(), stamp_msg)
         self._report(res)
+        try:
+            self.localizer.prepare_next()  # the next scan's map window, now that this pose is out
+        except RllError as exc:
+            self.log.warn(re.sub(r"[-0-9.]+", "#", str(exc)), f"preparing the next map window failed: {exc}")
 
     def _report_bad_tiles(self) -> None:
         """With `map_dir`: each tile the map store found unreadable (read as unknown area) once in

@@ -270,6 +270,8 @@ class Localizer:
         self._last_odom: Pose2 | None = None
         self._velocity = np.zeros(3)
         self._since_reloc_try = 0
+        self._scan_embedding = None
+        self._last_dt_s = 0.0  # the last scan interval (s): how far ahead `prepare_next` looks
         self.health.reset()
         self.gate.clear()
         self.last_verdict: Verdict | None = None
@@ -362,9 +364,14 @@ class Localizer:
             relocalized = True
         else:
             prior = self._predict(stamp_ns, odom, increment)
+        # The radar odometry embedded this scan de-skewed with (nearly) the motion the filter just
+        # predicted with: the map match reuses that embedding instead of running the network again.
+        last = self.radar_odometry.last_scan if self.radar_odometry is not None else None
+        self._scan_embedding = last[1] if prior == PRIOR_RADAR and last is not None and last[0] == stamp_ns else None
         self._last_odom = odom
         dt = (stamp_ns - self._last_stamp_ns) * 1e-9 if self._last_stamp_ns is not None else 0.0
         self._last_stamp_ns = stamp_ns
+        self._last_dt_s = dt
 
         health = self.health
         match = update = None
@@ -397,6 +404,29 @@ class Localizer:
                            (vx, vy, wz), match, update, relocalized, health.failures,
                            self.lost_scans, self.relocalizations, (time.perf_counter() - t0) * 1000.0,
                            health.loss_reason, health.baseline, map_missing, "" if relocalized else prior)
+
+    def prepare_next(self) -> bool:
+        """Between scans (after a result is published): fetch and embed now the map window that the
+        next scan's match needs, when the current window will not reach the pose the track reaches
+        in one more scan interval at its velocity, so that `process` does not on the next scan (a
+        new window is ~45 ms of the p95 scan; docs/performance.md). True when it prepared one.
+        Optional: without it `process` fetches the window when the prediction needs it; the
+        tracker node and `rll eval tracking` call it after every scan."""
+        sm = self.scan_matcher
+        if sm is None or not self.ekf.initialized or self.health.lost or self._last_dt_s <= 0:
+            return False
+        v, dt = self._velocity, self._last_dt_s
+
+        def ahead(k: float) -> Pose2:
+            return self.ekf.pose @ Pose2(float(v[0]) * k * dt, float(v[1]) * k * dt, float(v[2]) * k * dt)
+
+        # Judged half an interval further on: the next prediction (odometry, not this velocity)
+        # may land a little beyond the one-interval guess; the window is centred on that guess.
+        if not sm.matcher.needs_map(ahead(1.5) @ self.base_to_radar) or not self.covers(ahead(1.0)):
+            return False
+        radar = ahead(1.0) @ self.base_to_radar
+        sm.matcher.set_map(sm.window(radar, sm.cfg.anchor_px), radar)
+        return True
 
     def published_covariance(self) -> np.ndarray:
         """The filter's covariance widened by `failure_doubt_*` per failed match in a row (3x3)."""
@@ -538,7 +568,9 @@ class Localizer:
         assert sm is not None  # called only with a scan matcher
         poses = self._search_poses()
         self.searched_poses = len(poses)
-        bev = sm.bev(scan, sm.cfg.radar_px, self._velocity)
+        bev = self._scan_embedding  # embedded once for every search
+        if bev is None:
+            bev = sm.embed(sm.bev(scan, sm.cfg.radar_px, self._velocity))
         best = sm.match_at(bev, poses[0], refine=False)
         if not self._usable(best[0]):
             # The prediction's own search failed: a neighbouring one may hold the place. Only then,

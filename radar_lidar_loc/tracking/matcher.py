@@ -198,15 +198,26 @@ def disc_mask(g_frac: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
     return (d2 <= (cfg.disc_radius_px * cfg.resolution_m) ** 2).to(torch.float32)
 
 
-def candidate_distances(e_radar: torch.Tensor, e_map: torch.Tensor, phi: torch.Tensor, g_frac: torch.Tensor,
-                        cfg: MatcherConfig, fast_warp: bool = False) -> torch.Tensor:
-    """Mean squared embedding distance for every candidate, (B, R, S, S).
+@dataclass
+class RadarSide:
+    """The radar half of `candidate_distances` for one placement (phi, g_frac) of a radar embedding:
+    what every map crop it is compared with shares (verification compares one scan with up to 15
+    places at the same placement; `EmbeddedScan` keeps it).
 
-    e_radar (B, C, H, W): radar embedding in the predicted radar frame. e_map (B, C, N, N): map
-    embedding in a frame K with K^-1 P = (g_frac, phi); phi (B,) rad, g_frac (B, 2) m. Index
-    [b, j, i, k] is theta_j and canvas shift (row i - K, column k - K), i.e. s = (-(i - K), -(k - K)) * res.
+    spectrum: (B, R, C, N, N // 2 + 1) complex rfft2 of the rotated, shifted, disc-masked embedding;
+    energy: (B, R) its sum of squares; mask_spectrum: (B, N, N // 2 + 1) rfft2 of the disc mask;
+    area: (B,) the disc's pixel count.
     """
-    n, kk = cfg.fft_px, cfg.search_px
+
+    spectrum: torch.Tensor
+    energy: torch.Tensor
+    mask_spectrum: torch.Tensor
+    area: torch.Tensor
+
+
+def radar_side(e_radar: torch.Tensor, phi: torch.Tensor, g_frac: torch.Tensor, cfg: MatcherConfig,
+               fast_warp: bool = False) -> RadarSide:
+    """The radar half of `candidate_distances` (its arguments; `RadarSide`)."""
     thetas = torch.as_tensor(cfg.thetas_rad, dtype=torch.float32, device=e_radar.device)
     angles = phi[:, None].to(torch.float32) + thetas[None, :]
     mask = disc_mask(g_frac, cfg)  # (B, N, N)
@@ -217,20 +228,36 @@ def candidate_distances(e_radar: torch.Tensor, e_map: torch.Tensor, phi: torch.T
         a = warp_radar_fast(masked, angles[0].numpy(), g_frac[0].numpy(), cfg)
     else:
         a = warp_radar(e_radar, angles, g_frac, cfg) * mask[:, None, None]
+    return RadarSide(torch.fft.rfft2(a), (a * a).sum(dim=(2, 3, 4)), torch.fft.rfft2(mask),
+                     mask.sum(dim=(1, 2)).clamp_min(1.0))
+
+
+def map_distances(side: RadarSide, e_map: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
+    """The map half of `candidate_distances`: `side` compared with map embeddings e_map (B, C, N, N)
+    -> (B, R, S, S) mean squared distances."""
+    n, kk = cfg.fft_px, cfg.search_px
     e_map = e_map.contiguous()
-    t1 = (a * a).sum(dim=(2, 3, 4))  # (B, R)
-    fa = torch.fft.rfft2(a)
     fm = torch.fft.rfft2(e_map)[:, None]
-    cross = torch.fft.irfft2((fa.conj() * fm).sum(dim=2), s=(n, n))  # (B, R, N, N)
+    cross = torch.fft.irfft2((side.spectrum.conj() * fm).sum(dim=2), s=(n, n))  # (B, R, N, N)
     fmsq = torch.fft.rfft2((e_map * e_map).sum(dim=1))
-    fw = torch.fft.rfft2(mask)
-    t2 = torch.fft.irfft2(fw.conj() * fmsq, s=(n, n))  # (B, N, N)
-    idx = torch.arange(-kk, kk + 1, device=e_radar.device) % n
+    t2 = torch.fft.irfft2(side.mask_spectrum.conj() * fmsq, s=(n, n))  # (B, N, N)
+    idx = torch.arange(-kk, kk + 1, device=e_map.device) % n
     cross_w = cross[:, :, idx][:, :, :, idx]
     t2_w = t2[:, idx][:, :, idx]
-    area = mask.sum(dim=(1, 2)).clamp_min(1.0)
-    d = t1[:, :, None, None] + t2_w[:, None] - 2.0 * cross_w
-    return d / area[:, None, None, None]
+    d = side.energy[:, :, None, None] + t2_w[:, None] - 2.0 * cross_w
+    return d / side.area[:, None, None, None]
+
+
+def candidate_distances(e_radar: torch.Tensor, e_map: torch.Tensor, phi: torch.Tensor, g_frac: torch.Tensor,
+                        cfg: MatcherConfig, fast_warp: bool = False) -> torch.Tensor:
+    """Mean squared embedding distance for every candidate, (B, R, S, S).
+
+    e_radar (B, C, H, W): radar embedding in the predicted radar frame. e_map (B, C, N, N): map
+    embedding in a frame K with K^-1 P = (g_frac, phi); phi (B,) rad, g_frac (B, 2) m. Index
+    [b, j, i, k] is theta_j and canvas shift (row i - K, column k - K), i.e. s = (-(i - K), -(k - K)) * res.
+    Computed as `map_distances(radar_side(...), e_map)`.
+    """
+    return map_distances(radar_side(e_radar, phi, g_frac, cfg, fast_warp), e_map, cfg)
 
 
 def candidate_offsets(phi: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
@@ -305,6 +332,7 @@ class LearnedEmbedder:
     """
 
     name = "shared_embedding"
+    kind_independent = True  # radar and map go through the same network: an embedding serves as either
 
     def __init__(self, net, jit: bool = True, doppler_corrected: bool = False) -> None:
         self.doppler_corrected = doppler_corrected
@@ -372,8 +400,40 @@ class MatchResult:
     runtime_ms: float
 
 
+class EmbeddedScan:
+    """A radar BEV (radar frame) embedded once, with its `RadarSide` per placement kept, so that one
+    scan matched at several poses pays the network and the radar-side FFTs once per placement.
+
+    embedding: (1, C, W, W) torch tensor; `side(phi, g_frac)` the radar half for that placement
+    (phi rad, g_frac (2,) m), cached for the last `keep` placements.
+    """
+
+    def __init__(self, embedding: torch.Tensor, cfg: MatcherConfig, keep: int = 4) -> None:
+        self.embedding = embedding
+        self.cfg = cfg
+        self.keep = keep
+        self._sides: dict[tuple[float, float, float], RadarSide] = {}
+
+    def side(self, phi: float, g_frac: tuple[float, float]) -> RadarSide:
+        # Keyed to 1e-9 (m, rad): equal placements are those the matcher computes from equal poses.
+        key = (round(phi, 9), round(g_frac[0], 9), round(g_frac[1], 9))
+        hit = self._sides.get(key)
+        if hit is None:
+            hit = radar_side(self.embedding, torch.tensor([phi], dtype=torch.float32),
+                             torch.tensor([g_frac], dtype=torch.float32), self.cfg, fast_warp=True)
+            if len(self._sides) >= self.keep:
+                self._sides.pop(next(iter(self._sides)))
+            self._sides[key] = hit
+        return hit
+
+
 class Matcher:
-    """Online matcher: keeps one embedded map window (the anchor) and matches scans against it."""
+    """Online matcher: keeps one embedded map window (the anchor) and matches scans against it.
+
+    A window is any square image of at least `fft_px` + 2 pixels (the tracker's are `anchor_px`;
+    verification's smaller, `VerificationConfig.window_px`): a prediction may lie as far from its
+    anchor as the window's margin beyond `fft_px` allows, at most `reanchor_distance_m`.
+    """
 
     def __init__(self, embedder, cfg: MatcherConfig | None = None) -> None:
         self.embedder = embedder
@@ -385,23 +445,41 @@ class Matcher:
     def has_map(self) -> bool:
         return self._e_map is not None
 
+    def reach_m(self) -> float:
+        """How far (m, per axis) a prediction may lie from the anchor: the window's margin around
+        the correlation canvas (less a pixel for rounding), at most `reanchor_distance_m`."""
+        if self._e_map is None:
+            return 0.0
+        margin_px = (self._e_map.shape[-1] - self.cfg.fft_px) // 2 - 1
+        return min(self.cfg.reanchor_distance_m, margin_px * self.cfg.resolution_m)
+
     def needs_map(self, predicted: Pose2) -> bool:
         """True when there is no window or `predicted` (radar pose, map frame) left the anchor's reach."""
         if self.anchor is None:
             return True
         g = self.anchor.inverse() @ predicted
-        return (max(abs(g.x), abs(g.y)) > self.cfg.reanchor_distance_m
+        return (max(abs(g.x), abs(g.y)) > self.reach_m()
                 or abs(math.degrees(g.yaw)) > self.cfg.reanchor_yaw_deg)
 
-    def set_map(self, window: np.ndarray, anchor: Pose2) -> None:
-        """Embed a map window (anchor_px square, BEV convention, centred at `anchor`, map frame)."""
+    def embed_window(self, window: np.ndarray) -> torch.Tensor:
+        """A map window (square, at least fft_px + 2 pixels, BEV convention) checked and embedded
+        -> (C, W, W); `set_embedded_map` takes it."""
         window = np.asarray(window, dtype=np.float32)
-        a = self.cfg.anchor_px
-        if window.shape != (a, a):
-            raise BadInputError(f"map window must be {a} x {a} pixels at {self.cfg.resolution_m} m, got {window.shape}")
+        n = self.cfg.fft_px
+        if window.ndim != 2 or window.shape[0] != window.shape[1] or window.shape[0] < n + 2:
+            raise BadInputError(f"map window must be square and at least {n + 2} pixels at "
+                                f"{self.cfg.resolution_m} m ({self.cfg.anchor_px} for tracking), got {window.shape}")
         if not np.all(np.isfinite(window)):
             raise BadInputError("map window contains NaN or infinite values")
-        self._e_map = self.embedder.embed(window, "map")
+        return self.embedder.embed(window, "map")
+
+    def set_map(self, window: np.ndarray, anchor: Pose2) -> None:
+        """Embed a map window (BEV convention, centred at `anchor`, map frame; `embed_window`)."""
+        self.set_embedded_map(self.embed_window(window), anchor)
+
+    def set_embedded_map(self, embedding: torch.Tensor, anchor: Pose2) -> None:
+        """Use an already embedded window (`embed_window`'s output) centred at `anchor`."""
+        self._e_map = embedding
         self.anchor = anchor
         self.windows_embedded += 1
 
@@ -409,27 +487,34 @@ class Matcher:
         self._e_map = None
         self.anchor = None
 
-    def match(self, radar_bev: np.ndarray, predicted: Pose2) -> MatchResult:
-        """Match a radar BEV (radar_px square, radar frame) around `predicted` (radar pose, map frame)."""
+    def embed_scan(self, radar_bev: np.ndarray) -> EmbeddedScan:
+        """A radar BEV (radar_px square, radar frame) checked and embedded, for `match`."""
+        bev = np.asarray(radar_bev, dtype=np.float32)
+        if bev.shape != (self.cfg.radar_px, self.cfg.radar_px):
+            raise BadInputError(f"radar BEV must be {self.cfg.radar_px} x {self.cfg.radar_px}, got {bev.shape}")
+        with torch.inference_mode():
+            return EmbeddedScan(self.embedder.embed(bev, "radar")[None], self.cfg)
+
+    def match(self, radar: np.ndarray | EmbeddedScan, predicted: Pose2) -> MatchResult:
+        """Match a radar BEV (radar_px square, radar frame), or a scan already embedded
+        (`embed_scan`: the network runs once for several matches), around `predicted` (radar pose,
+        map frame)."""
         t0 = time.perf_counter()
         cfg = self.cfg
         if self._e_map is None or self.anchor is None:
             raise BadInputError("matcher has no map window: call set_map first")
-        bev = np.asarray(radar_bev, dtype=np.float32)
-        if bev.shape != (cfg.radar_px, cfg.radar_px):
-            raise BadInputError(f"radar BEV must be {cfg.radar_px} x {cfg.radar_px}, got {bev.shape}")
+        scan = radar if isinstance(radar, EmbeddedScan) else self.embed_scan(radar)
         g = self.anchor.inverse() @ predicted
-        res, n, a = cfg.resolution_m, cfg.fft_px, cfg.anchor_px
+        res, n, a = cfg.resolution_m, cfg.fft_px, self._e_map.shape[-1]
         i_r, i_c = int(round(-g.x / res)), int(round(-g.y / res))
         m0r, m0c = (a - n) // 2 + i_r, (a - n) // 2 + i_c
         if not (0 <= m0r <= a - n and 0 <= m0c <= a - n):
             raise BadInputError(f"predicted pose is {g.x:.1f}, {g.y:.1f} m from the map window centre: outside the window")
-        g_frac = torch.tensor([[g.x + i_r * res, g.y + i_c * res]], dtype=torch.float32)
         phi = torch.tensor([g.yaw], dtype=torch.float32)
         with torch.inference_mode():
-            e_r = self.embedder.embed(bev, "radar")[None]
+            side = scan.side(g.yaw, (g.x + i_r * res, g.y + i_c * res))
             crop = self._e_map[:, m0r:m0r + n, m0c:m0c + n][None]
-            d = candidate_distances(e_r, crop, phi, g_frac, cfg, fast_warp=True)
+            d = map_distances(side, crop, cfg)
             temp = self.embedder.temperature
             if temp is None:  # handcrafted: scale by this scan's own spread of distances
                 flat = d.reshape(-1)

@@ -17,7 +17,14 @@ from radar_lidar_loc.geometry import Pose2, compose_jacobian_left, rot3
 from radar_lidar_loc.radar import CTS350X_DOPPLER_BETA_S, PolarScan
 from radar_lidar_loc.tracking.bev import radar_bev
 from radar_lidar_loc.tracking.map_window import MapView
-from radar_lidar_loc.tracking.matcher import LearnedEmbedder, Matcher, MatcherConfig, MatchResult, RawEmbedder
+from radar_lidar_loc.tracking.matcher import (
+    EmbeddedScan,
+    LearnedEmbedder,
+    Matcher,
+    MatcherConfig,
+    MatchResult,
+    RawEmbedder,
+)
 
 
 def make_embedder(cfg):
@@ -92,18 +99,27 @@ class ScanMatcher:
         """The binary map window of `size_px` at the matcher's resolution around a radar pose."""
         return self.map.window(radar_pose, size_px, self.cfg.resolution_m)
 
-    def match_at(self, bev: np.ndarray, base: Pose2, refine: bool) -> tuple[MatchResult, Pose2, np.ndarray]:
-        """Match `bev` (the scan's, `self.bev`) around base pose `base`, the anchor window fetched
-        there when the current one does not reach -> (match, matched base pose, its 3x3 covariance).
-        `refine`: match once more from the result when it lands at the search edge."""
+    def embed(self, bev: np.ndarray) -> EmbeddedScan:
+        """`bev` (`self.bev`'s) embedded once for several `match_at` calls."""
+        return self.matcher.embed_scan(bev)
+
+    def match_at(self, scan: np.ndarray | EmbeddedScan, base: Pose2, refine: bool,
+                 window_px: int | None = None) -> tuple[MatchResult, Pose2, np.ndarray]:
+        """Match `scan` (the scan's BEV, `self.bev`, or that BEV embedded, `self.embed`) around base
+        pose `base`, a map window of `window_px` (None = `anchor_px`) fetched there when the current
+        one does not reach -> (match, matched base pose, its 3x3 covariance). `refine`: match once
+        more from the result when it lands at the search edge."""
+        if not isinstance(scan, EmbeddedScan):
+            scan = self.embed(scan)
+        size = window_px or self.cfg.anchor_px
         predicted_radar = base @ self.base_to_radar
         if self.matcher.needs_map(predicted_radar):
-            self.matcher.set_map(self.window(predicted_radar, self.cfg.anchor_px), predicted_radar)
-        match = self.matcher.match(bev, predicted_radar)
+            self.matcher.set_map(self.window(predicted_radar, size), predicted_radar)
+        match = self.matcher.match(scan, predicted_radar)
         if refine and match.at_edge:
             if self.matcher.needs_map(match.pose):
-                self.matcher.set_map(self.window(match.pose, self.cfg.anchor_px), match.pose)
-            match = self.matcher.match(bev, match.pose)
+                self.matcher.set_map(self.window(match.pose, size), match.pose)
+            match = self.matcher.match(scan, match.pose)
         # Offset covariance -> radar pose (rotate by the predicted yaw) -> base pose (T_r @ E^-1).
         e_inv = self.base_to_radar.inverse()
         j1 = rot3(match.pose.yaw - float(match.offset[2]))

@@ -44,6 +44,10 @@ class VerificationConfig:
     # Validation-seed drives: 15 places from the descriptor's top 40 found the right place more
     # often than 10, also as the rival that stops a wrong answer (docs/place_recognition.md).
     candidates: int = 15
+    # Window per place (pixels, square, divisible by 4; 0 = the tracker's anchor_px). A place's
+    # window is embedded for its two matches only, so it needs the correlation canvas (fft_px) plus
+    # the search of the second match, not the tracker's reanchoring margin (docs/performance.md).
+    window_px: int = 0
     ratio: float = 0.7
     min_confidence: float = 0.5
     separation_m: float = 10.0
@@ -54,6 +58,9 @@ class VerificationConfig:
     agreement_tolerance_px: int = 1
 
     def __post_init__(self) -> None:
+        if self.window_px < 0 or self.window_px % 4:
+            raise BadInputError(f"parameter 'verification.window_px' must be 0 or a positive multiple of 4, "
+                                f"got {self.window_px}")
         if self.candidates < 1:
             raise BadInputError(f"parameter 'verification.candidates' must be >= 1, got {self.candidates}")
         for name in ("ratio", "min_confidence"):
@@ -145,12 +152,14 @@ class HypothesisVerifier:
         need = c.bar(baseline)
         matched = []  # (confidence, base pose, covariance, matched radar pose) of every match off the edge
         notes = []
-        bev = sm.bev(scan, sm.cfg.radar_px, velocity)  # one scan: one BEV for every place
+        # One scan: one BEV and one embedding for every place; each place's window is fetched at
+        # the place itself, so every first match shares the radar side of the search too.
+        embedded = sm.embed(sm.bev(scan, sm.cfg.radar_px, velocity))
         for hyp in self.hypotheses(gp):
             if not sm.covers(hyp):
                 notes.append(f"({hyp.x:.1f}, {hyp.y:.1f}): no map there yet")
                 continue
-            match, pose, cov = sm.match_at(bev, hyp, refine=True)
+            match, pose, cov = sm.match_at(embedded, hyp, refine=True, window_px=c.window_px or None)
             notes.append(f"({hyp.x:.1f}, {hyp.y:.1f}): confidence {match.confidence:.2f}"
                          + (" at edge" if match.at_edge else ""))
             if not match.at_edge:

@@ -1,0 +1,80 @@
+"""`make bench` group "pipeline": the core localizer per scan and the verification of a global
+answer, on one torch thread (a node's), through the public API only, so that `--baseline REV`
+runs the same measurement on an earlier implementation (scripts/bench.py).
+
+Per scan: `Localizer.process` over the first 200 scans of the bench drive (`drive_data`), from
+the true first pose, once with the drive's wheel odometry and once without (radar odometry);
+`prepare_next` (the next scan's map window, between scans, where the implementation has it) is
+timed apart. Verification: 12 scans spread over the drive, the place-recognition answer (top 15
+places) checked by the tracker's verifier.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+SCANS = 200
+QUERIES = 12
+
+
+def _stats(ms: list[float], **extra) -> dict:
+    return {"median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)), "n": len(ms), **extra}
+
+
+def register(bench, timeit) -> None:
+    @bench("pipeline")
+    def bench_pipeline() -> dict:
+        from benches.drive_data import bench_drive
+        from radar_lidar_loc import Localizer, MapStore, Session
+        from radar_lidar_loc.nn.weights import set_threads
+        from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer
+        from radar_lidar_loc.tracking.localizer import LocalizerConfig, make_verifier
+
+        set_threads(1)
+        query, map_dir = bench_drive()
+        session = Session(query)
+        frames = [f for _, f in zip(range(SCANS), session.radar_frames(), strict=False) if f.gt is not None]
+        ext = session.info.base_to_radar
+        store = MapStore(map_dir)
+        out: dict = {}
+        for mode in ("with wheel odometry", "without odometry (radar odometry)"):
+            loc = Localizer(store, global_localizer=None, base_to_radar=ext)
+            loc.warm_up()
+            loc.set_initial_pose(frames[0].gt)
+            prepare = getattr(loc, "prepare_next", None)
+            ms, prep_ms, err = [], [], []
+            for f in frames:
+                frame = f if mode.startswith("with ") else dataclasses.replace(f, odom=None)
+                t0 = time.perf_counter()
+                res = loc.process(frame)
+                t1 = time.perf_counter()
+                if prepare is not None:
+                    prepare()
+                    prep_ms.append((time.perf_counter() - t1) * 1e3)
+                ms.append((t1 - t0) * 1e3)
+                err.append(res.pose.distance(f.gt))
+            rmse = float(np.sqrt(np.mean(np.square(err))))
+            out[f"Localizer.process per scan, {mode}"] = _stats(ms[5:], rmse_m=round(rmse, 3))
+            if prep_ms:
+                out[f"prepare_next between scans, {mode}"] = _stats(prep_ms[5:])
+        loc = None
+        cfg = LocalizerConfig()
+        verifier = make_verifier(store, cfg, ext)
+        gl = GlobalLocalizer(store)
+        step = max(1, len(frames) // QUERIES)
+        ms, verified, right = [], 0, 0
+        for f in frames[::step][:QUERIES]:
+            gp = gl.localize(f.scan, ext)
+            t0 = time.perf_counter()
+            v = verifier.verify(f.scan, gp)
+            ms.append((time.perf_counter() - t0) * 1e3)
+            verified += int(v.accepted)
+            right += int(v.accepted and v.pose.distance(f.gt) < 3.0)
+        places = len(verifier.hypotheses(gp))
+        out[f"verification of a global answer ({places} places)"] = _stats(
+            ms, verified=f"{verified} of {len(ms)}", right_within_3m=right)
+        set_threads()
+        return out
