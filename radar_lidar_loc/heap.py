@@ -6,6 +6,12 @@ their spectra, the U-Net's activations). glibc serves blocks above its mmap thre
 machine that was half of the per-scan time (docs/performance.md, "Allocator"). Raising the mmap
 threshold and the trim threshold keeps those blocks in the heap for the next scan; resident memory
 then stays at the per-scan peak instead of oscillating around it.
+
+Every node process (`ros.node_main.run_node`) and every process that runs the networks
+(`nn.weights.set_threads`) does this. It replaced the nodes' earlier opposite setting (a 1 MB mmap
+threshold, against a 6.7 % creep of the global localizer's resident memory in a 30 minute soak
+under glibc's dynamic threshold): with both thresholds fixed the same buffers are reused every
+scan, and the soak's memory check (`make soak`) holds the growth to its limit (docs/performance.md).
 """
 
 from __future__ import annotations

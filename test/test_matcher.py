@@ -12,6 +12,7 @@ from tracking_fixtures import make_world, radar_scan, window
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.tracking.matcher import (
+    LearnedEmbedder,
     Matcher,
     MatcherConfig,
     RawEmbedder,
@@ -258,3 +259,24 @@ def test_a_smaller_window_reaches_as_far_as_its_margin(world):
     assert r.pose.distance(truth) < 0.5
     m.set_map(window(world, p, 384), p)
     assert m.reach_m() == pytest.approx(MatcherConfig().reanchor_distance_m)
+
+
+def test_the_folded_network_embeds_as_the_trained_one_without_the_compiler_stack():
+    import subprocess
+    import sys
+
+    from radar_lidar_loc.nn.tracking_net import load_tracking_net
+    from radar_lidar_loc.radar import PolarScan
+    from radar_lidar_loc.sample_data import OXFORD_SAMPLE
+
+    net, _ = load_tracking_net()
+    bev = PolarScan.from_oxford_png(sorted((OXFORD_SAMPLE / "radar").glob("*.png"))[0]).to_cartesian(0.5, 256)
+    folded = LearnedEmbedder(net).embed(bev, "radar")
+    plain = LearnedEmbedder(net, fold_batch_norm=False).embed(bev, "radar")
+    assert folded.shape == plain.shape and float((folded - plain).abs().max()) < 1e-4 * float(plain.abs().max())
+    # A process that builds the tracking embedder loads neither sympy nor TorchScript's freezing
+    # (they cost a node ~80 MB resident).
+    code = ("import sys; from radar_lidar_loc.tracking.localizer import LocalizerConfig; "
+            "from radar_lidar_loc.tracking.scan_matching import make_embedder; make_embedder(LocalizerConfig()); "
+            "print('sympy' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"

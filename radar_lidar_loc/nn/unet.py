@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import copy
 from typing import Literal
 
 import torch
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 PaddingMode = Literal["zeros", "reflect", "replicate", "circular"]  # torch.nn.Conv2d's padding modes
 
@@ -66,3 +68,14 @@ class UNet(nn.Module):
             x = up(x)
             x = block(torch.cat([x, skips.pop()], dim=1))
         return self.head(x)
+
+    def folded(self) -> UNet:
+        """An inference copy (eval mode) with each batch norm folded into the convolution before it,
+        using the running statistics: the same outputs (to float rounding) with half the layers.
+        It replaced a frozen TorchScript trace, which did the same folding but imported sympy and
+        torch's compiler stack into every node (~80 MB resident; docs/performance.md)."""
+        out = copy.deepcopy(self).eval()
+        for block in (*out.downs, *out.up_blocks):
+            conv1, bn1, relu1, conv2, bn2, relu2 = block.body
+            block.body = nn.Sequential(fuse_conv_bn_eval(conv1, bn1), relu1, fuse_conv_bn_eval(conv2, bn2), relu2)
+        return out

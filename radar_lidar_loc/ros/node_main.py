@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ctypes
 import sys
 from collections.abc import Callable
 
@@ -10,21 +9,7 @@ import rclpy
 from rclpy.node import Node
 
 from radar_lidar_loc.errors import RllError
-
-
-def return_large_buffers_to_the_os(threshold_bytes: int = 1 << 20) -> None:
-    """Keep allocations of `threshold_bytes` and more out of the heap (glibc `mallopt`).
-
-    glibc raises its mmap threshold after large frees (up to 32 MB), so the 1.5-6 MB buffers of
-    every radar scan end up on the heap and fragment it: in a 30 minute soak the global
-    localizer's resident memory crept up 6.7 %. A fixed threshold keeps them mmapped, returned to
-    the system when freed. No-op where glibc is not the C library.
-    """
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        libc.mallopt(-3, int(threshold_bytes))  # M_MMAP_THRESHOLD; setting it stops the adjustment
-    except (OSError, AttributeError):
-        pass
+from radar_lidar_loc.heap import keep_freed_memory
 
 
 def run_node(make_node: Callable[[], Node], argv: list[str] | None = None) -> int:
@@ -32,7 +17,7 @@ def run_node(make_node: Callable[[], Node], argv: list[str] | None = None) -> in
 
     A configuration or start-up `RllError` is printed as one line and the process exits 1.
     """
-    return_large_buffers_to_the_os()
+    keep_freed_memory()  # before the first scan's buffers (heap.py: why, and the soak's memory)
     rclpy.init(args=argv if argv is not None else sys.argv)
     node = None
     try:

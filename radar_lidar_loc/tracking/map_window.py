@@ -41,7 +41,14 @@ def binary_window(map_source, pose: Pose2, size_px: int, resolution_m: float, su
     k = supersample
     w = np.asarray(map_source.window(pose.x, pose.y, pose.yaw, size_px * k, resolution_m / k), dtype=np.float32)
     if k > 1:
-        w = w.reshape(size_px, k, size_px, k).max(axis=(1, 3))
+        # Max over each k x k block, as the maximum of its k^2 strided views: numpy's
+        # reshape(...).max(axis=(1, 3)) gives the same and took ~40 x longer (docs/performance.md).
+        blocks = w[0::k, 0::k].copy()
+        for i in range(k):
+            for j in range(k):
+                if i or j:
+                    np.maximum(blocks, w[i::k, j::k], out=blocks)
+        w = blocks
     return (w > threshold).astype(np.float32)
 
 

@@ -334,20 +334,12 @@ class LearnedEmbedder:
     name = "shared_embedding"
     kind_independent = True  # radar and map go through the same network: an embedding serves as either
 
-    def __init__(self, net, jit: bool = True, doppler_corrected: bool = False) -> None:
+    def __init__(self, net, fold_batch_norm: bool = True, doppler_corrected: bool = False) -> None:
         self.doppler_corrected = doppler_corrected
         self.net = net.eval().to(memory_format=torch.channels_last)
         self.temperature = float(net.temperature.detach())
-        self._fn = self.net
-        if jit:
-            # A frozen trace folds batch norm into the convolutions (~20 % faster on CPU); the
-            # network is fully convolutional, so the trace serves every image size.
-            try:
-                with torch.no_grad():
-                    x = torch.zeros(1, 1, 64, 64).contiguous(memory_format=torch.channels_last)
-                    self._fn = torch.jit.freeze(torch.jit.trace(self.net, x))
-            except (RuntimeError, TypeError):  # tracing is an optimisation only
-                self._fn = self.net
+        # Batch norm folded into the convolutions: ~20 % faster on CPU (`UNet.folded`).
+        self._fn = net.unet.folded().to(memory_format=torch.channels_last) if fold_batch_norm else self.net
 
     @torch.inference_mode()
     def embed(self, image: np.ndarray, kind: str) -> torch.Tensor:
