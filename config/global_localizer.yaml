@@ -16,7 +16,8 @@ global_localizer:
     retry_until_confident: true   # after an unconfident answer, retry on each following scan
     verify: true                  # check the top candidates with the tracking matcher; publish only a verified place
     tracking.weights: ""                      # tracking-net weights for the check; "" = shipped nn/weights/tracking.pt
-    tracking.verification.candidates: 15      # distinct places checked (~0.06-0.1 s each); <= localizer.top_k
+    tracking.verification.candidates: 15      # distinct places checked (~0.04 s each); <= localizer.top_k
+    tracking.verification.window_px: 288      # map window per checked place (px; 0 = the matcher's anchor_px)
                                               # tracking.*: the tracker's localizer.* settings (same verification)
     localizer.top_k: 40                       # candidates from the descriptor search (the verified places come from these)
     localizer.max_descriptor_distance: 0.6    # best match farther than this: not confident

@@ -99,8 +99,10 @@ def _run_baseline(rev: str, groups: list[str]) -> dict:
             env = dict(os.environ)
             env["PYTHONPATH"] = os.pathsep.join([str(tree), *filter(None, [env.get("PYTHONPATH")])])
             out = Path(tmp) / "baseline.json"
+            # cwd = the worktree: node processes started with `python -m` put their cwd first on
+            # sys.path, so there they import the worktree's package too.
             subprocess.run([sys.executable, str(Path(__file__).resolve()), "--only", *groups, "--json", str(out)],
-                           env=env, check=True, cwd=REPO)
+                           env=env, check=True, cwd=tree)
             return json.loads(out.read_text())
         finally:
             subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(tree)], check=False,

@@ -68,7 +68,11 @@ def radar_bev(scan: PolarScan, resolution_m: float, width_px: int,
     # only matters within a few metres of the sensor. float32 throughout (this runs every scan).
     ang_cw = _angle_cw(float(resolution_m), int(width_px))
     row = np.clip((ang_cw - np.float32(az[0])) / np.float32(step), 0.0, a - 1.0)
-    t = np.interp(row, np.arange(a, dtype=np.float32), t_rows.astype(np.float32)).astype(np.float32)
+    # Linear interpolation of the azimuth times at `row` (>= 0, so astype truncates to the floor);
+    # np.interp gives the same and took ~10 x longer on this grid (float64 copies, a binary search).
+    i0 = np.minimum(row.astype(np.int32), a - 2)
+    t_rows32 = t_rows.astype(np.float32)
+    t = t_rows32[i0] + (row - i0) * np.diff(t_rows32)[i0]
     th = np.float32(wz) * t
     dx, dy = px - np.float32(vx) * t, py - np.float32(vy) * t
     c, s = 1.0 - 0.5 * th * th, th  # cos/sin of the small sweep rotation (|th| < 0.1 rad)

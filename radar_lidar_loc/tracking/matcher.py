@@ -232,18 +232,39 @@ def radar_side(e_radar: torch.Tensor, phi: torch.Tensor, g_frac: torch.Tensor, c
                      mask.sum(dim=(1, 2)).clamp_min(1.0))
 
 
+@functools.lru_cache(maxsize=4)
+def _shift_window_dft(n: int, search_px: int, device: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """The inverse real 2-D DFT of an (n, n // 2 + 1) half spectrum X of a real correlation,
+    evaluated at the search's shifts only, for the conjugate spectrum: irfft2(conj(X))[u, v] =
+    Re(A @ X @ B)[u, v] for u, v in -search_px..search_px (mod n). A (S, n) sums the rows, B
+    (n // 2 + 1, S) the half columns, each counted twice but the first and the Nyquist one
+    (irfft2's Hermitian extension), both with irfft2's 1 / n. The conjugate, because the product
+    is formed as radar spectrum x conjugate map spectrum: torch multiplies by a lazily conjugated
+    tensor ~4 x slower, and the map's is the smaller one to resolve."""
+    shifts = (torch.arange(-search_px, search_px + 1, dtype=torch.float64) % n)
+    k1 = torch.arange(n, dtype=torch.float64)
+    a = torch.exp(-2j * math.pi * shifts[:, None] * k1[None, :] / n) / n
+    nf = n // 2 + 1
+    weight = torch.full((nf,), 2.0, dtype=torch.float64)
+    weight[0] = 1.0
+    if n % 2 == 0:
+        weight[-1] = 1.0
+    k2 = torch.arange(nf, dtype=torch.float64)
+    b = weight[:, None] * torch.exp(-2j * math.pi * k2[:, None] * shifts[None, :] / n) / n
+    return a.to(torch.complex64).to(device), b.to(torch.complex64).to(device)
+
+
 def map_distances(side: RadarSide, e_map: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
     """The map half of `candidate_distances`: `side` compared with map embeddings e_map (B, C, N, N)
-    -> (B, R, S, S) mean squared distances."""
-    n, kk = cfg.fft_px, cfg.search_px
+    -> (B, R, S, S) mean squared distances. The correlations are transformed back only at the
+    S x S shifts searched (`_shift_window_dft`: 6 x less work than a full inverse FFT)."""
+    n = cfg.fft_px
     e_map = e_map.contiguous()
-    fm = torch.fft.rfft2(e_map)[:, None]
-    cross = torch.fft.irfft2((side.spectrum.conj() * fm).sum(dim=2), s=(n, n))  # (B, R, N, N)
-    fmsq = torch.fft.rfft2((e_map * e_map).sum(dim=1))
-    t2 = torch.fft.irfft2(side.mask_spectrum.conj() * fmsq, s=(n, n))  # (B, N, N)
-    idx = torch.arange(-kk, kk + 1, device=e_map.device) % n
-    cross_w = cross[:, :, idx][:, :, :, idx]
-    t2_w = t2[:, idx][:, :, idx]
+    a, b = _shift_window_dft(n, cfg.search_px, str(e_map.device))
+    fm_conj = torch.fft.rfft2(e_map).conj().resolve_conj()[:, None]
+    cross_w = (a @ (side.spectrum * fm_conj).sum(dim=2) @ b).real  # (B, R, S, S)
+    fmsq_conj = torch.fft.rfft2((e_map * e_map).sum(dim=1)).conj().resolve_conj()
+    t2_w = (a @ (side.mask_spectrum * fmsq_conj) @ b).real  # (B, S, S)
     d = side.energy[:, :, None, None] + t2_w[:, None] - 2.0 * cross_w
     return d / side.area[:, None, None, None]
 

@@ -45,9 +45,10 @@ class VerificationConfig:
     # often than 10, also as the rival that stops a wrong answer (docs/place_recognition.md).
     candidates: int = 15
     # Window per place (pixels, square, divisible by 4; 0 = the tracker's anchor_px). A place's
-    # window is embedded for its two matches only, so it needs the correlation canvas (fft_px) plus
-    # the search of the second match, not the tracker's reanchoring margin (docs/performance.md).
-    window_px: int = 0
+    # window serves its two matches only, so it needs the correlation canvas (256 px) plus the
+    # second match's shift (the search, 6 m = 12 px) and a pixel, not the tracker's reanchoring
+    # margin: 288 px (7.5 m of reach) embeds in 0.56 x the time of 384 (docs/performance.md).
+    window_px: int = 288
     ratio: float = 0.7
     min_confidence: float = 0.5
     separation_m: float = 10.0
