@@ -84,7 +84,7 @@ class _CountingEmbedder:
     def __init__(self, inner) -> None:
         self.inner = inner
         self.calls: list[int] = []
-        for name in ("name", "temperature", "doppler_corrected", "kind_independent"):
+        for name in ("name", "temperature", "doppler_corrected"):
             setattr(self, name, getattr(inner, name))
 
     def embed(self, image, kind):
@@ -92,28 +92,24 @@ class _CountingEmbedder:
         return self.inner.embed(image, kind)
 
 
-def test_each_scan_is_embedded_once_per_pass_and_the_centre_is_its_radar_side(real_scans):
+def test_each_pass_embeds_the_pair_once_and_keeps_the_later_scan(real_scans):
     cfg = LocalizerConfig()
     emb = _CountingEmbedder(make_embedder(cfg))
     odo = RadarOdometry(emb, cfg.matcher, Pose2(), RadarOdometryConfig(), True, cfg.doppler_beta_s)
     passes = 0
     for t, scan in real_scans[:5]:
         inc = odo.step(t * 1000, scan)
-        passes += inc.passes if inc is not None else 1
-        stamp, radar, _ = odo.last_scan
-        assert stamp == t * 1000 and tuple(radar.embedding.shape[-2:]) == (cfg.matcher.radar_px,) * 2
-    # One anchor-size embedding per pass, none of radar size: the window of the next pair and the
-    # radar side of this one come from the same forward pass.
-    assert emb.calls == [cfg.matcher.anchor_px] * passes
-    lo = (cfg.matcher.anchor_px - cfg.matcher.radar_px) // 2
-    window = odo._prev[1]
-    assert np.array_equal(radar.embedding[0].numpy(), window[:, lo:lo + cfg.matcher.radar_px,
-                                                             lo:lo + cfg.matcher.radar_px].numpy())
+        passes += inc.passes if inc is not None else 0
+        if inc is not None:
+            stamp, radar, _ = odo.last_scan
+            assert stamp == t * 1000 and tuple(radar.embedding.shape[-2:]) == (cfg.matcher.radar_px,) * 2
+    # Per pass the earlier scan as the window and the later one as the radar side, nothing more.
+    assert emb.calls == [cfg.matcher.anchor_px, cfg.matcher.radar_px] * passes
 
 
 def test_the_localizer_reuses_the_radar_odometry_embedding_for_its_map_match(real_scans):
     """Without wheel odometry the map match takes the radar odometry's embedding of the scan: no
-    radar-size forward pass on a scan that radar odometry predicted."""
+    forward pass beyond the pair's on a scan that radar odometry predicted."""
     from radar_lidar_loc.datasets.session import RadarFrame
     from radar_lidar_loc.tracking.localizer import PRIOR_RADAR, Localizer
 
@@ -128,6 +124,6 @@ def test_the_localizer_reuses_the_radar_odometry_embedding_for_its_map_match(rea
     for t, scan in real_scans[:4]:
         before = len(emb.calls)
         res = loc.process(RadarFrame(t * 1000, scan, None, None))
-        if res.motion_prior == PRIOR_RADAR:
-            assert cfg.matcher.radar_px not in emb.calls[before:]
+        if res.motion_prior == PRIOR_RADAR:  # only the pair's own passes ran the network
+            assert emb.calls[before:] == [cfg.matcher.anchor_px, cfg.matcher.radar_px] * loc.radar_odometry.last_passes
     assert res.motion_prior == PRIOR_RADAR

@@ -353,7 +353,6 @@ class LearnedEmbedder:
     """
 
     name = "shared_embedding"
-    kind_independent = True  # radar and map go through the same network: an embedding serves as either
 
     def __init__(self, net, fold_batch_norm: bool = True, doppler_corrected: bool = False) -> None:
         self.doppler_corrected = doppler_corrected

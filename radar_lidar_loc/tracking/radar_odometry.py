@@ -4,15 +4,12 @@ Each scan is matched with the tracking matcher against the previous scan, which 
 the previous scan's BEV (anchor size) is the window, anchored at the previous radar pose (the
 origin of the pair's frame). The prediction is the last pair's motion scaled to the new time step
 (constant velocity; zero motion for the first pair: the matcher's search, +-6 m, covers a car's
-step at 4 Hz); the scan's BEV is de-skewed with the predicted velocity. When the estimate's
-velocity differs from that one by more than `redo_mps` / `redo_degps` (the first pair, a change
-of speed or turn), the scan is de-skewed with the estimate's own velocity and matched once more.
-
-Each scan is embedded once (twice when matched again), as an anchor-size BEV: that embedding is
-the next pair's window, its centre (`radar_px`) this pair's radar side, and the `Localizer`'s match
-of the same scan on the map reuses it (`last_scan`). So the window of a pair is the earlier scan as
-de-skewed with its own pair's velocity (within `redo_*` of the later estimate), and the radar side
-sees the U-Net's context beyond the radar BEV's border (docs/performance.md, "Radar odometry").
+step at 4 Hz); both BEVs are de-skewed with the predicted velocity. When the estimate's velocity
+differs from the one the BEVs were de-skewed with by more than `redo_mps` / `redo_degps` (the
+first pair, a change of speed or turn), the pair is matched once more with the estimate's own
+velocity. The later scan's embedding of the last pass is kept (`last_scan`): the `Localizer`'s
+match of the same scan on the map reuses it (de-skewed within `redo_*` of the estimate it then
+predicts with) instead of running the network once more.
 
 Frames: the estimate m is the later radar pose in the earlier radar frame (x forward, y left, yaw
 counter-clockwise; m, rad). The increment handed to the filter is base_link's,
@@ -35,7 +32,6 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2, compose_jacobian_left, rot3
@@ -126,8 +122,7 @@ class RadarOdometry:
 
     def reset(self) -> None:
         """Forget the previous scan, the motion and the trail (a time jump, a new drive)."""
-        # The previous scan: its stamp and its embedded anchor-size BEV (the next pair's window).
-        self._prev: tuple[int, torch.Tensor] | None = None
+        self._prev: tuple[int, PolarScan] | None = None
         # The last scan embedded: (stamp, radar-side embedding, radar velocity of its de-skew).
         self.last_scan: tuple[int, EmbeddedScan, tuple[float, float, float] | None] | None = None
         self._motion: Pose2 | None = None  # last pair's radar motion m
@@ -165,12 +160,11 @@ class RadarOdometry:
         (first scan, a gap over `max_gap_s`, a time jump backwards, or a weak match)."""
         if self._prev is not None and stamp_ns == self._prev[0]:
             return self._last  # the same scan again (tracked once more when its global pose came)
-        prev = self._prev
+        prev, self._prev = self._prev, (stamp_ns, scan)
         self.last_match, self._last = None, None
         dt = (stamp_ns - prev[0]) * 1e-9 if prev is not None else 0.0
         if prev is None or not 0.0 < dt <= self.cfg.max_gap_s:
             self._motion = None
-            self._embed(stamp_ns, scan, None)
             self._extend_trail(stamp_ns, None)
             return None
         predicted = Pose2()
@@ -178,13 +172,12 @@ class RadarOdometry:
             k = dt / self._motion_dt
             predicted = Pose2(self._motion.x * k, self._motion.y * k, self._motion.yaw * k)
         vel = (predicted.x / dt, predicted.y / dt, predicted.yaw / dt)
-        match, passes = self._match(prev[1], self._embed(stamp_ns, scan, vel), predicted), 1
+        match, passes = self._match(prev[1], stamp_ns, scan, predicted, vel), 1
         m = match.pose
         if self.motion_compensation and (
                 max(abs(m.x / dt - vel[0]), abs(m.y / dt - vel[1])) > self.cfg.redo_mps
                 or math.degrees(abs(m.yaw / dt - vel[2])) > self.cfg.redo_degps):
-            redo = (m.x / dt, m.y / dt, m.yaw / dt)
-            match, passes = self._match(prev[1], self._embed(stamp_ns, scan, redo), predicted), 2
+            match, passes = self._match(prev[1], stamp_ns, scan, predicted, (m.x / dt, m.y / dt, m.yaw / dt)), 2
         self.pairs += 1
         self.last_match, self.last_passes = match, passes
         if match.at_edge or match.confidence < self.cfg.min_confidence:
@@ -204,26 +197,15 @@ class RadarOdometry:
         self._last = RadarIncrement(u, 0.5 * (cov + cov.T), dt, match, passes)
         return self._last
 
-    def _embed(self, stamp_ns: int, scan: PolarScan, radar_velocity: tuple[float, float, float] | None) -> EmbeddedScan:
-        """Embed `scan` de-skewed with `radar_velocity` (radar frame; None = as measured) once, as
-        the next pair's window and (its centre) this pair's radar side; kept as `last_scan`."""
+    def _match(self, earlier: PolarScan, stamp_ns: int, later: PolarScan, predicted: Pose2,
+               radar_velocity: tuple[float, float, float]) -> MatchResult:
+        """Match `later` (stamped `stamp_ns`) against `earlier` (the window, at the origin) around
+        `predicted`, both de-skewed with `radar_velocity` (radar frame, m/s and rad/s); the later
+        scan's embedding is kept as `last_scan`."""
         c = self.matcher.cfg
         vel = radar_velocity if self.motion_compensation else None
         beta = self.doppler_beta_s if vel is not None else 0.0
-        bev = radar_bev(scan, c.resolution_m, c.anchor_px, vel, beta)
-        window = self.matcher.embed_window(bev)
-        if getattr(self.matcher.embedder, "kind_independent", False):
-            lo = (c.anchor_px - c.radar_px) // 2
-            radar = EmbeddedScan(window[None, :, lo:lo + c.radar_px, lo:lo + c.radar_px].contiguous(), c)
-        else:  # an embedder that treats radar and map differently (the handcrafted one)
-            lo = (c.anchor_px - c.radar_px) // 2
-            radar = self.matcher.embed_scan(bev[lo:lo + c.radar_px, lo:lo + c.radar_px])
-        self._prev = (stamp_ns, window)
+        self.matcher.set_map(radar_bev(earlier, c.resolution_m, c.anchor_px, vel, beta), Pose2())
+        radar = self.matcher.embed_scan(radar_bev(later, c.resolution_m, c.radar_px, vel, beta))
         self.last_scan = (stamp_ns, radar, vel)
-        return radar
-
-    def _match(self, earlier_window: torch.Tensor, later: EmbeddedScan, predicted: Pose2) -> MatchResult:
-        """Match the later scan (embedded) against the earlier one's window (at the origin) around
-        `predicted`."""
-        self.matcher.set_embedded_map(earlier_window, Pose2())
-        return self.matcher.match(later, predicted)
+        return self.matcher.match(radar, predicted)
