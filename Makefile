@@ -45,8 +45,12 @@ lint: setup
 	$(PY) -m ruff check .
 	$(PY) -m mypy
 
+# The previous implementation the speed figures are compared with in the same run (scripts/bench.py
+# --baseline): the last commit before the speed work of issue 18.
+BENCH_BASELINE ?= 14af29a
+
 bench: setup
-	$(PY) scripts/bench.py --json runs/bench.json
+	$(PY) scripts/bench.py --json runs/bench.json --baseline $(BENCH_BASELINE) --table runs/bench.md
 
 # Not part of `make test`: >= 100 km of simulated driving, hours on 2 cores (README, "Endurance").
 # Maps are built once per world into ~/.cache/radar_lidar_loc/endurance and reused.

@@ -191,6 +191,19 @@ class PolarScan:
         Path(path).write_bytes(buf.tobytes())
 
     # ------------------------------------------------------------------ images
+    def wrapped_rows(self) -> np.ndarray:
+        """(A + 2, B) float32: the intensities with the last azimuth above the first and the first
+        below the last, so that bilinear sampling (`cv2.remap`) wraps across 0/360 degrees; row r
+        + 1 is azimuth r. Built once per intensity array (6 MB for a Navtech scan: every BEV of the
+        scan shares it); read-only."""
+        cached = getattr(self, "_wrapped", None)
+        if cached is None or cached[0] is not self.intensities:
+            arr = np.concatenate([self.intensities[-1:], self.intensities, self.intensities[:1]], axis=0)
+            arr.flags.writeable = False
+            cached = (self.intensities, arr)
+            self._wrapped = cached
+        return cached[1]
+
     def to_cartesian(self, resolution_m: float, width_px: int,
                      velocity: tuple[float, float, float] | None = None) -> np.ndarray:
         """Cartesian BEV image (W, W) float32 in the radar frame.
@@ -207,7 +220,7 @@ class PolarScan:
         if resolution_m <= 0 or width_px <= 0:
             raise BadInputError(f"to_cartesian needs resolution_m > 0 and width_px > 0, got {resolution_m}, {width_px}")
         az = self.azimuths_cw_rad
-        padded = np.concatenate([self.intensities[-1:], self.intensities, self.intensities[:1]], axis=0)
+        padded = self.wrapped_rows()
         if velocity is None:
             map_u, map_v = _cartesian_maps(float(resolution_m), int(width_px), float(self.range_resolution_m),
                                            float(az[0]), float(az[1] - az[0]))
@@ -261,7 +274,7 @@ class PolarScan:
         px = ranges[None, :] * np.cos(ang)
         py = ranges[None, :] * np.sin(ang)
         map_u, map_v = self._polar_source(px, py, vx, vy, yaw_rate)
-        padded = np.concatenate([self.intensities[-1:], self.intensities, self.intensities[:1]], axis=0)
+        padded = self.wrapped_rows()
         out = cv2.remap(padded, map_u, map_v, cv2.INTER_LINEAR)
         assert self.valid is not None  # set in __post_init__
         return PolarScan(out, np.full(a, self.stamp_us, dtype=np.int64), self.encoder_values.copy(),

@@ -77,12 +77,13 @@ def radar_bev(scan: PolarScan, resolution_m: float, width_px: int,
     dx, dy = px - np.float32(vx) * t, py - np.float32(vy) * t
     c, s = 1.0 - 0.5 * th * th, th  # cos/sin of the small sweep rotation (|th| < 0.1 rad)
     qx, qy = c * dx + s * dy, -s * dx + c * dy  # R(-th) (p - v t)
-    rng = np.hypot(qx, qy)
+    # Range and clockwise bearing in one pass: OpenCV's polar transform of (x, -y), bearing in
+    # [0, 2 pi) to within 0.01 deg (2 cm at 100 m; an azimuth bin is 0.9 deg), 60 x faster than
+    # numpy's hypot and arctan2 (docs/performance.md).
+    rng, ang_cw = cv2.cartToPolar(qx, -qy)
     if doppler_beta_s:
         # A static point at q has radial speed -(v . q) / |q|; it was measured at |q| + beta * that.
         rng = rng - np.float32(doppler_beta_s) * (np.float32(vx) * qx + np.float32(vy) * qy) / np.maximum(rng, 1e-3)
-    ang_cw = np.mod(-np.arctan2(qy, qx), 2.0 * np.pi)
     map_u = ((rng - scan.range_resolution_m / 2.0) / scan.range_resolution_m).astype(np.float32)
     map_v = ((ang_cw - az[0]) / step + 1.0).astype(np.float32)
-    padded = np.concatenate([scan.intensities[-1:], scan.intensities, scan.intensities[:1]], axis=0)
-    return cv2.remap(padded, map_u, map_v, cv2.INTER_LINEAR)
+    return cv2.remap(scan.wrapped_rows(), map_u, map_v, cv2.INTER_LINEAR)

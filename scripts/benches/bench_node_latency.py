@@ -3,7 +3,8 @@ it received, across processes (the tracker in its own process on one torch threa
 `ros.launching` starts every node; publisher and receiver in this one), and the resident memory
 of the tracker and the global localizer processes.
 
-The bench drive (`drive_data`) is published at the radar's 4 Hz after an initial pose on
+First the transport alone: a node that only decodes each scan and answers (`echo_node.py`).
+Then the bench drive (`drive_data`) is published at the radar's 4 Hz after an initial pose on
 `/initialpose` (the ground truth at the first scan), so the numbers are tracking latency, not
 global localization: once with `/odom` (the drive's wheel odometry, stamped as the scan, sent just
 before it) and once without (the tracker predicts with radar odometry). Memory: VmRSS at the end
@@ -16,12 +17,14 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 SCANS = 60
 
 
-def _measure(frames: list, with_odom: bool) -> tuple[dict[int, float], dict[int, float]]:
-    """Publish the scans at 4 Hz after an initial pose: (publish times, /radar_pose arrival times)."""
+def _measure(frames: list, with_odom: bool, initial_pose: bool = True) -> tuple[dict[int, float], dict[int, float]]:
+    """Publish the scans at 4 Hz after an initial pose (when `initial_pose`): (publish times,
+    /radar_pose arrival times)."""
     import numpy as np
     import rclpy
     from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -59,13 +62,16 @@ def _measure(frames: list, with_odom: bool) -> tuple[dict[int, float], dict[int,
 
     try:
         deadline = time.monotonic() + 90
-        while (radar_pub.get_subscription_count() == 0 or init_pub.get_subscription_count() == 0
+        while (radar_pub.get_subscription_count() == 0
+               or (initial_pose and init_pub.get_subscription_count() == 0)
                or (with_odom and odom_pub.get_subscription_count() == 0)) and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.1)
         spin_for(1.0)
-        first = frames[0]
-        init_pub.publish(pose_to_msg(first.gt or Pose2(), np.diag([0.25, 0.25, 0.001]), ns_to_stamp(first.stamp_ns)))
-        spin_for(1.0)
+        if initial_pose:
+            first = frames[0]
+            init_pub.publish(pose_to_msg(first.gt or Pose2(), np.diag([0.25, 0.25, 0.001]),
+                                         ns_to_stamp(first.stamp_ns)))
+            spin_for(1.0)
         for f in frames:
             msg = image_msg_from_scan(f.scan, stamp_ns=f.stamp_ns)
             if with_odom:
@@ -136,6 +142,20 @@ def register(bench, timeit) -> None:
         frames = [f for _, f in zip(range(SCANS), session.radar_frames(), strict=False)]
         env = ros_environment()
         out: dict = {}
+        # The transport alone: a node that decodes each scan and answers at once (echo_node.py).
+        echo = subprocess.Popen([sys.executable, str(Path(__file__).with_name("echo_node.py"))], env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            with ros_variables(env):
+                sent, got = _measure(frames[:20], with_odom=False, initial_pose=False)
+        finally:
+            echo.terminate()
+            echo.wait(timeout=20)
+        lat = [(got[s] - sent[s]) * 1e3 for s in sent if s in got]
+        if lat:
+            out["radar message -> answer of a decode-only node (transport)"] = {
+                "median_ms": float(np.median(lat)), "p95_ms": float(np.percentile(lat, 95)), "n": len(lat),
+                "answered": f"{len(lat)} of {len(sent)}"}
         for with_odom in (True, False):
             label = "with /odom" if with_odom else "without /odom"
             proc = subprocess.Popen([sys.executable, "-m", "radar_lidar_loc.ros.tracker_node", "--ros-args",
