@@ -45,10 +45,12 @@ class VerificationConfig:
     # often than 10, also as the rival that stops a wrong answer (docs/place_recognition.md).
     candidates: int = 15
     # Window per place (pixels, square, divisible by 4; 0 = the tracker's anchor_px). A place's
-    # window serves its two matches only, so it needs the correlation canvas (256 px) plus the
-    # second match's shift (the search, 6 m = 12 px) and a pixel, not the tracker's reanchoring
-    # margin: 288 px (7.5 m of reach) embeds in 0.56 x the time of 384 (docs/performance.md).
-    window_px: int = 288
+    # window serves its two matches only, so it needs the correlation canvas (256 px), the second
+    # match's shift (the search, 6 m = 12 px) and enough context that the U-Net's features near
+    # the canvas edge do not see the window's zero padding, not the tracker's reanchoring margin.
+    # 288 px refused one of 47 urban queries (seed 1001) that 384 verified (the match moved 0.1 m
+    # and lost its map agreement); 320 px gave 384's matches: 320 (docs/performance.md).
+    window_px: int = 320
     ratio: float = 0.7
     min_confidence: float = 0.5
     separation_m: float = 10.0
