@@ -87,9 +87,16 @@ def test_distances_match_direct_sum():
         assert d[0, 1, dr + 4, dc + 4].item() == pytest.approx(direct, rel=1e-4)
 
 
-def test_posterior_is_differentiable():
-    cfg = MatcherConfig(radar_px=64, fft_px=64, disc_radius_px=24, search_px=4, rotation_steps=1,
-                        anchor_px=96, reanchor_distance_m=5.0)
+@pytest.mark.parametrize("inference_first", [False, True])
+def test_posterior_is_differentiable(inference_first):
+    # search_px 5 is this test's own: the search's cached matrices are first made here, in
+    # inference mode when inference_first (as training's validation epoch makes them).
+    cfg = MatcherConfig(radar_px=64, fft_px=64, disc_radius_px=24, search_px=5 if inference_first else 4,
+                        rotation_steps=1, anchor_px=96, reanchor_distance_m=5.0)
+    if inference_first:
+        with torch.inference_mode():
+            candidate_distances(torch.rand(1, 1, 64, 64), torch.rand(1, 1, 64, 64), torch.zeros(1),
+                                torch.zeros(1, 2), cfg)
     e_r = torch.rand(2, 1, 64, 64, requires_grad=True)
     e_m = torch.rand(2, 1, 64, 64, requires_grad=True)
     phi = torch.zeros(2)

@@ -240,18 +240,23 @@ def _shift_window_dft(n: int, search_px: int, device: str) -> tuple[torch.Tensor
     (n // 2 + 1, S) the half columns, each counted twice but the first and the Nyquist one
     (irfft2's Hermitian extension), both with irfft2's 1 / n. The conjugate, because the product
     is formed as radar spectrum x conjugate map spectrum: torch multiplies by a lazily conjugated
-    tensor ~4 x slower, and the map's is the smaller one to resolve."""
-    shifts = (torch.arange(-search_px, search_px + 1, dtype=torch.float64) % n)
-    k1 = torch.arange(n, dtype=torch.float64)
-    a = torch.exp(-2j * math.pi * shifts[:, None] * k1[None, :] / n) / n
-    nf = n // 2 + 1
-    weight = torch.full((nf,), 2.0, dtype=torch.float64)
-    weight[0] = 1.0
-    if n % 2 == 0:
-        weight[-1] = 1.0
-    k2 = torch.arange(nf, dtype=torch.float64)
-    b = weight[:, None] * torch.exp(-2j * math.pi * k2[:, None] * shifts[None, :] / n) / n
-    return a.to(torch.complex64).to(device), b.to(torch.complex64).to(device)
+    tensor ~4 x slower, and the map's is the smaller one to resolve.
+
+    Built outside inference mode: cached, the matrices serve inference and training alike, and an
+    inference tensor cannot enter a graph autograd records (training validates, in inference
+    mode, before its first step)."""
+    with torch.inference_mode(False):
+        shifts = (torch.arange(-search_px, search_px + 1, dtype=torch.float64) % n)
+        k1 = torch.arange(n, dtype=torch.float64)
+        a = torch.exp(-2j * math.pi * shifts[:, None] * k1[None, :] / n) / n
+        nf = n // 2 + 1
+        weight = torch.full((nf,), 2.0, dtype=torch.float64)
+        weight[0] = 1.0
+        if n % 2 == 0:
+            weight[-1] = 1.0
+        k2 = torch.arange(nf, dtype=torch.float64)
+        b = weight[:, None] * torch.exp(-2j * math.pi * k2[:, None] * shifts[None, :] / n) / n
+        return a.to(torch.complex64).to(device), b.to(torch.complex64).to(device)
 
 
 def map_distances(side: RadarSide, e_map: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
