@@ -10,6 +10,7 @@ valid byte (255), then the range bins as uint8 (power / 255).
 
 from __future__ import annotations
 
+import array
 import functools
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -131,7 +132,7 @@ class PolarScan:
             )
         if np.any(np.diff(stamps) < 0):
             raise BadInputError("radar azimuth timestamps go backwards within the scan: corrupt or not Oxford layout")
-        return PolarScan(raw[:, OXFORD_META_COLUMNS:].astype(np.float32) / 255.0, stamps, encoders,
+        return PolarScan(_unit_intensities(raw[:, OXFORD_META_COLUMNS:]), stamps, encoders,
                          range_resolution_m, encoder_size, valid)
 
     @staticmethod
@@ -162,7 +163,7 @@ class PolarScan:
         encoders = np.round(np.arange(a) * params.encoder_size / a).astype(np.uint16)
         period_us = 1e6 / params.rotation_hz
         stamps = stamp_us + np.round((np.arange(a) - a // 2) * period_us / a).astype(np.int64)
-        return PolarScan(raw.astype(np.float32) / 255.0, stamps, encoders, params.range_resolution_m, params.encoder_size)
+        return PolarScan(_unit_intensities(raw), stamps, encoders, params.range_resolution_m, params.encoder_size)
 
     @staticmethod
     def from_mulran(raw: np.ndarray, stamp_us: int, params: RadarParams = RadarParams(range_resolution_m=0.0595238)) -> PolarScan:
@@ -332,6 +333,13 @@ def _cartesian_maps(res: float, width: int, range_res: float, az0: float, az_ste
     return map_u, map_v
 
 
+def _unit_intensities(raw: np.ndarray) -> np.ndarray:
+    """uint8 power -> float32 in [0, 1], divided in place (one 6 MB array per scan, not two)."""
+    out = raw.astype(np.float32)
+    out /= np.float32(255.0)
+    return out
+
+
 def _check_layout(layout: str) -> None:
     if layout not in LAYOUTS:
         raise BadInputError(f"radar layout '{layout}' is unknown: use one of {', '.join(LAYOUTS)}")
@@ -346,10 +354,14 @@ def _scan_from_array(raw: np.ndarray, layout: str, params: RadarParams, stamp_us
     return PolarScan.from_mulran(raw, stamp_us, params)
 
 
-def decode_image(encoding: str, height: int, width: int, step: int, data: bytes, layout: str,
+def decode_image(encoding: str, height: int, width: int, step: int,
+                 data: bytes | bytearray | memoryview | array.array | np.ndarray, layout: str,
                  params: RadarParams = RadarParams(), stamp_us: int = 0) -> PolarScan:
     """Turn `sensor_msgs/Image` fields into a scan, validating each field.
 
+    `data`: the pixels, any bytes-like buffer (rclpy gives `Image.data` as an `array.array`,
+    rosbags as a numpy array), read where it lies: a copy of the 1.5 MB first was a third of
+    the decode (the scan's float intensities are its one conversion).
     `stamp_us` (the message's header stamp) is used only by layouts without per-azimuth
     timestamps. Raises `BadInputError` naming the field and value that do not fit.
     """
@@ -360,11 +372,16 @@ def decode_image(encoding: str, height: int, width: int, step: int, data: bytes,
         raise BadInputError(f"radar image has zero size (height={height}, width={width})")
     if step != width:
         raise BadInputError(f"radar image step {step} must equal width {width} for mono8")
-    if len(data) != height * step:
-        raise BadInputError(f"radar image data has {len(data)} bytes, expected height*step = {height * step} (truncated?)")
+    try:
+        nbytes = memoryview(data).nbytes
+    except TypeError:
+        raise BadInputError(f"radar image data is a {type(data).__name__}, not a byte buffer") from None
+    if nbytes != height * step:
+        raise BadInputError(f"radar image data has {nbytes} bytes, expected height*step = {height * step} (truncated?)")
     if layout == "oxford" and width <= OXFORD_META_COLUMNS:
         raise BadInputError(f"radar image width {width} does not fit the oxford layout (needs > {OXFORD_META_COLUMNS} columns)")
     raw = np.frombuffer(data, dtype=np.uint8).reshape(height, width)
+    raw.flags.writeable = False  # a view of the caller's buffer: nothing downstream may write it
     return _scan_from_array(raw, layout, params, stamp_us)
 
 

@@ -1,5 +1,6 @@
 """PolarScan on the real Oxford sample: reading, Cartesian conversion, round trips, ring x sector."""
 
+import array
 import math
 
 import cv2
@@ -122,6 +123,21 @@ def test_round_trips_png_message_bytes(tmp_path):
     assert np.array_equal(cv2.imread(str(out), cv2.IMREAD_UNCHANGED), original)
     # CompressedImage path: PNG bytes
     assert np.array_equal(decode_png(p.read_bytes(), "oxford").to_oxford_array(), original)
+
+
+def test_image_message_data_decoded_without_a_copy():
+    """rclpy hands `Image.data` over as an array.array, rosbags as a numpy array: both are read
+    where they lie, and the caller's buffer is left as it was."""
+    raw = cv2.imread(str(oxford_scan_paths()[0]), cv2.IMREAD_UNCHANGED)
+    data = array.array("B", raw.tobytes())
+    scan = decode_image("mono8", raw.shape[0], raw.shape[1], raw.shape[1], data, "oxford")
+    assert np.array_equal(scan.to_oxford_array(), raw)
+    assert data.tobytes() == raw.tobytes()
+    # rosbags gives a numpy array: the same path
+    again = decode_image("mono8", raw.shape[0], raw.shape[1], raw.shape[1], raw.reshape(-1), "oxford")
+    assert np.array_equal(again.intensities, scan.intensities)
+    with pytest.raises(BadInputError, match="not a byte buffer"):
+        decode_image("mono8", 2, 2, 2, [0, 1, 2, 3], "azimuth_rows")
 
 
 def test_other_layouts_and_bad_fields():

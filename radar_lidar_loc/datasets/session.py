@@ -657,7 +657,7 @@ class Session:
     def _decode_radar(self, msg: Any) -> PolarScan:
         stamp_ns = _stamp_ns(msg.header)
         try:
-            return decode_image(msg.encoding, int(msg.height), int(msg.width), int(msg.step), msg.data.tobytes(),
+            return decode_image(msg.encoding, int(msg.height), int(msg.width), int(msg.step), msg.data,
                                 "oxford", self.info.radar, stamp_ns // 1000)
         except BadInputError as exc:
             raise BadInputError(f"session {self.path}: radar message at {stamp_ns} ns: {exc}") from exc

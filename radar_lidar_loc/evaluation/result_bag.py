@@ -345,7 +345,7 @@ def _fill(bag: BagWriter, session: Any, store: Any, estimates: list[Estimate], r
                 msg: Any = ts.deserialize_cdr(raw, msgtype)
                 try:
                     scan = decode_image(msg.encoding, int(msg.height), int(msg.width), int(msg.step),
-                                        msg.data.tobytes(), "oxford", session.info.radar, stamp // 1000)
+                                        msg.data, "oxford", session.info.radar, stamp // 1000)
                 except BadInputError as exc:
                     raise BadInputError(f"session {session.path}: radar message at {stamp} ns: {exc}") from exc
                 image = scan.to_cartesian(cfg.cartesian_resolution_m, cfg.cartesian_width_px)

@@ -188,7 +188,7 @@ def _session_stream(session, trajectory: tuple[np.ndarray, np.ndarray],
             if d > near_ns:
                 continue
             try:
-                scan = decode_image(msg.encoding, int(msg.height), int(msg.width), int(msg.step), msg.data.tobytes(),
+                scan = decode_image(msg.encoding, int(msg.height), int(msg.width), int(msg.step), msg.data,
                                     "oxford", params, stamp // 1000)
             except BadInputError as exc:
                 raise BadInputError(f"session {session.path}: radar message at {stamp} ns: {exc}") from exc

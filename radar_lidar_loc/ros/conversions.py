@@ -41,7 +41,7 @@ def message_class(name: str) -> type:
 
 def scan_from_image_msg(msg, layout: str, params: RadarParams) -> PolarScan:
     """sensor_msgs/Image -> PolarScan through the one decoder (`radar.decode_image`)."""
-    return decode_image(msg.encoding, int(msg.height), int(msg.width), int(msg.step), bytes(msg.data), layout,
+    return decode_image(msg.encoding, int(msg.height), int(msg.width), int(msg.step), msg.data, layout,
                         params, stamp_to_ns(msg.header.stamp) // 1000)
 
 
