@@ -11,7 +11,8 @@ Every node process (`ros.node_main.run_node`) and every process that runs the ne
 (`nn.weights.set_threads`) does this. It replaced the nodes' earlier opposite setting (a 1 MB mmap
 threshold, against a 6.7 % creep of the global localizer's resident memory in a 30 minute soak
 under glibc's dynamic threshold): with both thresholds fixed the same buffers are reused every
-scan, and the soak's memory check (`make soak`) holds the growth to its limit (docs/performance.md).
+scan; the 30 minute soak of 2026-12-22 (`make soak`) measured +1.3 / +0.0 / +3.0 % resident memory
+(map_server / global_localizer / tracker) after warm-up, within its limit (docs/performance.md).
 """
 
 from __future__ import annotations
