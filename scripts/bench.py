@@ -140,8 +140,8 @@ def speed_table(results: dict) -> str:
         for stage, r in results["groups"].get(g, {}).items():
             old = base.get("groups", {}).get(g, {}).get(stage)
             ratio = base.get("ratios", {}).get(g, {}).get(stage)
-            if old is None and isinstance(r, dict) and "resident_mb" not in r and "median_ms" not in r:
-                continue
+            if not (isinstance(r, dict) and ("resident_mb" in r or "median_ms" in r)):
+                continue  # figures beside the timings (the drive, a build report) stay in the JSON
             rtext = f"{ratio['median']:.2f} / {ratio['p95']:.2f}" if ratio else ""
             if isinstance(r, dict) and isinstance(old, dict) and "resident_mb" in r and old.get("resident_mb"):
                 rtext = f"{r['resident_mb'] / old['resident_mb']:.2f}"

@@ -22,6 +22,17 @@ from pathlib import Path
 SCANS = 60
 
 
+def _stop(proc: subprocess.Popen) -> None:
+    """SIGTERM a node process; SIGKILL it when it has not exited 20 s later (a node that hangs in
+    its DDS teardown must not fail the whole bench)."""
+    proc.terminate()
+    try:
+        proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=20)
+
+
 def _measure(frames: list, with_odom: bool, initial_pose: bool = True) -> tuple[dict[int, float], dict[int, float]]:
     """Publish the scans at 4 Hz after an initial pose (when `initial_pose`): (publish times,
     /radar_pose arrival times)."""
@@ -122,8 +133,7 @@ def _global_localizer_memory(frames: list, map_dir, env) -> dict:
         node.destroy_node()
         rclpy.shutdown()
     finally:
-        proc.terminate()
-        proc.wait(timeout=20)
+        _stop(proc)
     return {"resident_mb": round(rss), "peak_mb": round(peak), "answered": answered}
 
 
@@ -149,8 +159,7 @@ def register(bench, timeit) -> None:
             with ros_variables(env):
                 sent, got = _measure(frames[:20], with_odom=False, initial_pose=False)
         finally:
-            echo.terminate()
-            echo.wait(timeout=20)
+            _stop(echo)
         lat = [(got[s] - sent[s]) * 1e3 for s in sent if s in got]
         if lat:
             out["radar message -> answer of a decode-only node (transport)"] = {
@@ -167,8 +176,7 @@ def register(bench, timeit) -> None:
                     sent, got = _measure(frames, with_odom)
                 rss, peak = resident_mb(proc.pid)
             finally:
-                proc.terminate()
-                proc.wait(timeout=20)
+                _stop(proc)
             lat = [(got[s] - sent[s]) * 1e3 for s in sent if s in got]
             if not lat:
                 out[f"radar message -> /radar_pose, {label}"] = {"error": "no /radar_pose received"}

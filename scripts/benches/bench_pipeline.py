@@ -39,7 +39,7 @@ def register(bench, timeit) -> None:
         frames = [f for _, f in zip(range(SCANS), session.radar_frames(), strict=False) if f.gt is not None]
         ext = session.info.base_to_radar
         store = MapStore(map_dir)
-        out: dict = {}
+        out: dict = {"drive": {"query": str(query), "map": str(map_dir), "scans": len(frames)}}
         for mode in ("with wheel odometry", "without odometry (radar odometry)"):
             loc = Localizer(store, global_localizer=None, base_to_radar=ext)
             loc.warm_up()

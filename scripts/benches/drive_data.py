@@ -1,6 +1,8 @@
-"""The simulated drive the pipeline and node benchmarks run on: the demo's cached urban drive when
-`rll demo` made one, else a 200 m urban drive (seed 1004) simulated and mapped once into
-~/.cache/radar_lidar_loc/bench/ (about 40 s on the 2-core machine)."""
+"""The simulated drive the pipeline, node and tracking benchmarks run on: a 200 m urban drive
+(seed 1004) simulated and mapped once into ~/.cache/radar_lidar_loc/bench/ (about 40 s on the
+2-core machine). Always this one drive, whatever else is cached: figures of two `make bench` runs
+are then comparable (they once took the demo's drive when `make demo` had made one, so a run
+after the demo measured another drive)."""
 
 from __future__ import annotations
 
@@ -14,9 +16,6 @@ def cache_root() -> Path:
 
 def bench_drive() -> tuple[Path, Path]:
     """(query session directory, map store directory) of the benchmark drive."""
-    for d in sorted((cache_root() / "demo").glob("urban-*")):
-        if (d / "map" / "map.yaml").is_file() and (d / "sim" / "query_session" / "session.yaml").is_file():
-            return d / "sim" / "query_session", d / "map"
     out = cache_root() / "bench" / "urban-seed1004-200m"
     query, map_dir = out / "sim" / "query_session", out / "map"
     if not (map_dir / "map.yaml").is_file():
