@@ -373,14 +373,14 @@ def decode_image(encoding: str, height: int, width: int, step: int,
     if step != width:
         raise BadInputError(f"radar image step {step} must equal width {width} for mono8")
     try:
-        nbytes = memoryview(data).nbytes
-    except TypeError:
-        raise BadInputError(f"radar image data is a {type(data).__name__}, not a byte buffer") from None
-    if nbytes != height * step:
-        raise BadInputError(f"radar image data has {nbytes} bytes, expected height*step = {height * step} (truncated?)")
+        flat = np.frombuffer(data, dtype=np.uint8)
+    except (TypeError, ValueError, BufferError):  # not a buffer, or not a contiguous one
+        raise BadInputError(f"radar image data ({type(data).__name__}) is not a contiguous byte buffer") from None
+    if flat.size != height * step:
+        raise BadInputError(f"radar image data has {flat.size} bytes, expected height*step = {height * step} (truncated?)")
     if layout == "oxford" and width <= OXFORD_META_COLUMNS:
         raise BadInputError(f"radar image width {width} does not fit the oxford layout (needs > {OXFORD_META_COLUMNS} columns)")
-    raw = np.frombuffer(data, dtype=np.uint8).reshape(height, width)
+    raw = flat.reshape(height, width)
     raw.flags.writeable = False  # a view of the caller's buffer: nothing downstream may write it
     return _scan_from_array(raw, layout, params, stamp_us)
 

@@ -136,7 +136,7 @@ def test_image_message_data_decoded_without_a_copy():
     # rosbags gives a numpy array: the same path
     again = decode_image("mono8", raw.shape[0], raw.shape[1], raw.shape[1], raw.reshape(-1), "oxford")
     assert np.array_equal(again.intensities, scan.intensities)
-    with pytest.raises(BadInputError, match="not a byte buffer"):
+    with pytest.raises(BadInputError, match="not a contiguous byte buffer"):
         decode_image("mono8", 2, 2, 2, [0, 1, 2, 3], "azimuth_rows")
 
 

@@ -48,7 +48,7 @@ from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.radar import CTS350X_DOPPLER_BETA_S, PolarScan
 from radar_lidar_loc.tracking.filter import FilterConfig, PoseEKF, UpdateOutcome
 from radar_lidar_loc.tracking.map_window import MapView, MapWindowConfig
-from radar_lidar_loc.tracking.matcher import MatcherConfig, MatchResult
+from radar_lidar_loc.tracking.matcher import EmbeddedScan, MatcherConfig, MatchResult
 from radar_lidar_loc.tracking.radar_odometry import RadarIncrement, RadarOdometry, RadarOdometryConfig
 from radar_lidar_loc.tracking.relocalization import RelocalizationConfig, RelocalizationGate
 from radar_lidar_loc.tracking.scan_matching import ScanMatcher, make_embedder
@@ -270,7 +270,7 @@ class Localizer:
         self._last_odom: Pose2 | None = None
         self._velocity = np.zeros(3)
         self._since_reloc_try = 0
-        self._scan_embedding = None
+        self._scan_embedding: EmbeddedScan | None = None  # this scan's, when radar odometry made it
         self._last_dt_s = 0.0  # the last scan interval (s): how far ahead `prepare_next` looks
         self.health.reset()
         self.gate.clear()
