@@ -6,31 +6,24 @@ of the tracker and the global localizer processes.
 First the transport alone: a node that only decodes each scan and answers (`echo_node.py`).
 Then the bench drive (`drive_data`) is published at the radar's 4 Hz after an initial pose on
 `/initialpose` (the ground truth at the first scan), so the numbers are tracking latency, not
-global localization: once with `/odom` (the drive's wheel odometry, stamped as the scan, sent just
-before it) and once without (the tracker predicts with radar odometry). Memory: VmRSS at the end
-of each run and the peak (VmHWM). The global localizer is then started on the same map and sent
-scans until it answers; its memory is read after the answer.
+global localization: with the tracker reading the map store itself (`map_dir`), once with `/odom`
+(the drive's wheel odometry, stamped as the scan, sent just before it) and once without (the
+tracker predicts with radar odometry); then as the shipped configuration runs it, its map windows
+from a `map_server` process on `/map/local`, with `/odom`, on a quiet CPU and beside one CPU-bound
+process (as a robot's other work). Memory: VmRSS at the end of each quiet run and the peak
+(VmHWM). The global localizer is then started on the same map and sent scans until it answers;
+its memory is read after the answer. Every process is started and stopped through
+`ros.launching.ProcessGroup` (logs in a temporary directory).
 """
 
 from __future__ import annotations
 
-import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 SCANS = 60
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    """SIGTERM a node process; SIGKILL it when it has not exited 20 s later (a node that hangs in
-    its DDS teardown must not fail the whole bench)."""
-    proc.terminate()
-    try:
-        proc.wait(timeout=20)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=20)
 
 
 def _measure(frames: list, with_odom: bool, initial_pose: bool = True) -> tuple[dict[int, float], dict[int, float]]:
@@ -99,8 +92,8 @@ def _measure(frames: list, with_odom: bool, initial_pose: bool = True) -> tuple[
     return sent, got
 
 
-def _global_localizer_memory(frames: list, map_dir, env) -> dict:
-    """Start the global localizer on `map_dir`, send scans until it answers -> its memory."""
+def _global_localizer_memory(group, frames: list, map_dir) -> dict:
+    """Start the global localizer on `map_dir` in `group`, send scans until it answers -> its memory."""
     import rclpy
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from sensor_msgs.msg import Image
@@ -109,15 +102,13 @@ def _global_localizer_memory(frames: list, map_dir, env) -> dict:
     from radar_lidar_loc.ros.conversions import image_msg_from_scan
     from radar_lidar_loc.ros.qos import reliable_qos
 
-    proc = subprocess.Popen([sys.executable, "-m", "radar_lidar_loc.ros.global_localizer_node", "--ros-args",
-                             "-p", f"map_dir:={map_dir}"], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    answered = False
+    proc = group.start_module("global_localizer", "radar_lidar_loc.ros.global_localizer_node",
+                              ["--ros-args", "-p", f"map_dir:={map_dir}"])
+    rclpy.init()
+    node = rclpy.create_node("bench_global_memory")
     try:
-        rclpy.init()
-        node = rclpy.create_node("bench_global_memory")
         pub = node.create_publisher(Image, "/radar/polar", reliable_qos(5))
-        got = []
+        got: list = []
         node.create_subscription(PoseWithCovarianceStamped, "/global_localization/pose", got.append, reliable_qos(5))
         deadline = time.monotonic() + 120
         k = 0
@@ -128,63 +119,78 @@ def _global_localizer_memory(frames: list, map_dir, env) -> dict:
             end = time.monotonic() + 0.5
             while time.monotonic() < end:
                 rclpy.spin_once(node, timeout_sec=0.05)
-        answered = bool(got)
         rss, peak = resident_mb(proc.pid)
+    finally:
         node.destroy_node()
         rclpy.shutdown()
-    finally:
-        _stop(proc)
-    return {"resident_mb": round(rss), "peak_mb": round(peak), "answered": answered}
+        group.interrupt("global_localizer", timeout_s=20)
+    return {"resident_mb": round(rss), "peak_mb": round(peak), "answered": bool(got)}
+
+
+def _latency(sent: dict[int, float], got: dict[int, float]) -> dict | None:
+    import numpy as np
+
+    lat = [(got[s] - sent[s]) * 1e3 for s in sent if s in got]
+    if not lat:
+        return None
+    return {"median_ms": float(np.median(lat)), "p95_ms": float(np.percentile(lat, 95)), "n": len(lat),
+            "answered": f"{len(lat)} of {len(sent)}"}
 
 
 def register(bench, timeit) -> None:
     @bench("node_latency")
     def bench_node_latency() -> dict:
-        import numpy as np
-
         from benches.drive_data import bench_drive, resident_mb
         from radar_lidar_loc.datasets.session import Session
-        from radar_lidar_loc.ros.launching import ros_environment, ros_variables
+        from radar_lidar_loc.ros.launching import READY_LOGS, ProcessGroup, ros_environment, ros_variables
 
         query, map_dir = bench_drive()
         session = Session(query)
         ext = session.info.base_to_radar
         frames = [f for _, f in zip(range(SCANS), session.radar_frames(), strict=False)]
         env = ros_environment()
+        tracker_args = ["--ros-args", "-p", f"base_to_radar_x:={ext.x}", "-p", f"base_to_radar_y:={ext.y}",
+                        "-p", f"base_to_radar_yaw:={ext.yaw}"]
         out: dict = {}
-        # The transport alone: a node that decodes each scan and answers at once (echo_node.py).
-        echo = subprocess.Popen([sys.executable, str(Path(__file__).with_name("echo_node.py"))], env=env,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            with ros_variables(env):
-                sent, got = _measure(frames[:20], with_odom=False, initial_pose=False)
-        finally:
-            _stop(echo)
-        lat = [(got[s] - sent[s]) * 1e3 for s in sent if s in got]
-        if lat:
-            out["radar message -> answer of a decode-only node (transport)"] = {
-                "median_ms": float(np.median(lat)), "p95_ms": float(np.percentile(lat, 95)), "n": len(lat),
-                "answered": f"{len(lat)} of {len(sent)}"}
-        for with_odom in (True, False):
-            label = "with /odom" if with_odom else "without /odom"
-            proc = subprocess.Popen([sys.executable, "-m", "radar_lidar_loc.ros.tracker_node", "--ros-args",
-                                     "-p", f"map_dir:={map_dir}", "-p", f"base_to_radar_x:={ext.x}",
-                                     "-p", f"base_to_radar_y:={ext.y}", "-p", f"base_to_radar_yaw:={ext.yaw}"],
-                                    env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        with tempfile.TemporaryDirectory(prefix="rll-bench-nodes-") as logs:
+            group = ProcessGroup(Path(logs), env)
+            # The transport alone: a node that decodes each scan and answers at once (echo_node.py).
+            group.start("echo", [sys.executable, str(Path(__file__).with_name("echo_node.py"))])
             try:
                 with ros_variables(env):
-                    sent, got = _measure(frames, with_odom)
-                rss, peak = resident_mb(proc.pid)
+                    sent, got = _measure(frames[:20], with_odom=False, initial_pose=False)
             finally:
-                _stop(proc)
-            lat = [(got[s] - sent[s]) * 1e3 for s in sent if s in got]
-            if not lat:
-                out[f"radar message -> /radar_pose, {label}"] = {"error": "no /radar_pose received"}
-                continue
-            out[f"radar message -> /radar_pose, {label}"] = {
-                "median_ms": float(np.median(lat)), "p95_ms": float(np.percentile(lat, 95)), "n": len(lat),
-                "answered": f"{len(lat)} of {len(sent)}"}
-            out[f"tracker resident memory, {label}"] = {"resident_mb": round(rss), "peak_mb": round(peak)}
-        with ros_variables(env):
-            out["global_localizer resident memory"] = _global_localizer_memory(frames, map_dir, env)
+                group.interrupt("echo", timeout_s=20)
+            if (r := _latency(sent, got)) is not None:
+                out["radar message -> answer of a decode-only node (transport)"] = r
+            # The tracker reading the map store itself (map_dir), then as the shipped configuration
+            # runs it: windows from map_server on /map/local, on a quiet CPU and beside a busy one.
+            cases = [("with /odom", True, False, 0), ("without /odom", False, False, 0),
+                     ("with /odom, map from map_server (the default)", True, True, 0),
+                     ("with /odom, map from map_server, beside one CPU-bound process", True, True, 1)]
+            for label, with_odom, from_server, hogs in cases:
+                args = list(tracker_args)
+                if from_server:
+                    group.start_module("map_server", "radar_lidar_loc.ros.map_server_node",
+                                       ["--ros-args", "-p", f"map_dir:={map_dir}"])
+                    group.wait_for_log("map_server", READY_LOGS["map_server"], 60)
+                else:
+                    args += ["-p", f"map_dir:={map_dir}"]
+                for k in range(hogs):
+                    group.start(f"cpu_hog{k}", [sys.executable, "-c", "while True: pass"])
+                proc = group.start_module("tracker", "radar_lidar_loc.ros.tracker_node", args)
+                try:
+                    with ros_variables(env):
+                        sent, got = _measure(frames, with_odom)
+                    rss, peak = resident_mb(proc.pid)
+                finally:
+                    for name in ["tracker", *(f"cpu_hog{k}" for k in range(hogs))] + (["map_server"] if from_server else []):
+                        group.interrupt(name, timeout_s=20)
+                r = _latency(sent, got)
+                out[f"radar message -> /radar_pose, {label}"] = r if r is not None else {"error": "no /radar_pose received"}
+                if r is not None and not hogs:
+                    out[f"tracker resident memory, {label}"] = {"resident_mb": round(rss), "peak_mb": round(peak)}
+            with ros_variables(env):
+                out["global_localizer resident memory"] = _global_localizer_memory(group, frames, map_dir)
+            group.stop()
         return out
