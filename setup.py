@@ -16,7 +16,7 @@ setup(
     # The data the package reads at run time, listed: the shipped weights and the simulator presets
     # (test/test_python_api.py checks a wheel holds them). include_package_data would take the
     # same files but warns that setuptools may drop such data folders (not packages) in future.
-    package_data={PACKAGE: ["nn/weights/*.pt", "nn/weights/*.yaml", "sim/presets/*.yaml"]},
+    package_data={PACKAGE: ["nn/weights/*.pt", "nn/weights/*.onnx", "nn/weights/*.yaml", "sim/presets/*.yaml"]},
     include_package_data=False,
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
@@ -25,7 +25,7 @@ setup(
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],
     # The package's own requirements stay loose; the dev/CI install pins torch to the CPU wheel.
-    install_requires=["numpy", "opencv-python-headless", "pyyaml", "rosbags>=0.11", "filterpy",
+    install_requires=["numpy", "opencv-python-headless", "pyyaml", "rosbags>=0.11", "filterpy", "onnx",
                       "torch", "tqdm", "matplotlib", "scipy"],
     # "scale": the approximate keyframe descriptor search (FAISS) for large maps; without it the
     # exact search is used (docs/place_recognition.md, "Scaling").

@@ -18,6 +18,7 @@ COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
     (("build-map",), "build_map", "build a map store from sessions' lidar and poses (drives merge; --add extends)"),
     (("train", "place-recognition"), "train_place_recognition", "train the shared-embedding place recognizer"),
     (("train", "tracking"), "train_tracking", "train the shared-embedding tracking network"),
+    (("export-onnx",), "export_onnx", "write the ONNX twin that inference runs beside a weights file"),
     (("eval", "place-recognition"), "eval_place_recognition", "Recall@1 of Scan Context and the shared embedding"),
     (("eval", "tracking"), "eval_tracking", "run the localizer over a session and score it against ground truth"),
     (("eval", "radar-odometry"), "eval_radar_odometry", "the tracking matcher radar-to-radar on consecutive scans"),

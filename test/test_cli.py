@@ -14,7 +14,7 @@ def test_every_design_command_is_registered():
     assert set(COMMAND_WORDS) == {
         ("simulate",), ("build-map",), ("train", "place-recognition"), ("train", "tracking"),
         ("eval", "place-recognition"), ("eval", "tracking"), ("eval", "radar-odometry"), ("convert",), ("play",),
-        ("demo",), ("config",),
+        ("demo",), ("config",), ("export-onnx",),
     }
 
 

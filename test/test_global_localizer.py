@@ -152,6 +152,7 @@ def test_verification_by_the_tracking_matcher(small_map):
 
 def test_missing_map_and_bad_weights(tmp_path):
     from radar_lidar_loc.mapping import MapStore
+    from radar_lidar_loc.nn.onnx_export import export_weights
 
     with pytest.raises(BadMapError):
         GlobalLocalizer(MapStore(tmp_path / "nowhere"))
@@ -162,27 +163,68 @@ def test_missing_map_and_bad_weights(tmp_path):
         def keyframes(self):
             raise AssertionError("map read before the weights were checked")
 
-    with pytest.raises(BadWeightsError, match="corrupt") as err:
+    # Inference runs a weights file's ONNX twin: without one, the error says how to make it.
+    with pytest.raises(BadWeightsError, match="no ONNX twin") as err:
         GlobalLocalizer(_NoMapNeeded(), weights=bad)
-    _assert_one_line_not_weights(str(err.value), bad)
+    assert "\n" not in str(err.value) and str(bad) in str(err.value) and "rll export-onnx" in str(err.value)
     with pytest.raises(BadWeightsError, match="does not exist"):
         GlobalLocalizer(_NoMapNeeded(), weights=tmp_path / "missing.pt")
     assert SHIPPED_WEIGHTS.name == "place_recognition.pt"
-    # Malicious pickles (torch's own archive format, and a bare pickle): refused unread (the payload
-    # would create a file), in one line that names the file, without torch's advice to load it unsafely.
-    for evil in _malicious_weights(tmp_path):
-        with pytest.raises(BadWeightsError) as err:
-            GlobalLocalizer(_NoMapNeeded(), weights=evil)
-        _assert_one_line_not_weights(str(err.value), evil)
-        assert not (tmp_path / "payload_ran").exists()
-    # A well-formed torch file that is not ours (no state_dict/meta) says the same.
+    # Making the twin reads the .pt with torch's safe loader: garbage, malicious pickles (torch's own
+    # archive format, and a bare pickle) and a torch file that is not ours are refused unread (the
+    # payload would create a file), in one line that names the file, without torch's advice.
     import torch
 
     other = tmp_path / "other.pt"
     torch.save({"weights": torch.zeros(3)}, other)
-    with pytest.raises(BadWeightsError) as err:
-        GlobalLocalizer(_NoMapNeeded(), weights=other)
-    _assert_one_line_not_weights(str(err.value), other)
+    for wrong in (bad, *_malicious_weights(tmp_path), other):
+        with pytest.raises(BadWeightsError) as err:
+            export_weights(wrong)
+        _assert_one_line_not_weights(str(err.value), wrong)
+        assert not (tmp_path / "payload_ran").exists() and not wrong.with_suffix(".onnx").exists()
+    # A corrupt twin, a twin of the other network, a twin of other weights: refused, named.
+    bad.with_suffix(".onnx").write_bytes(b"\x08\x07garbage")
+    with pytest.raises(BadWeightsError, match="corrupt or not an ONNX model|not a radar_lidar_loc"):
+        GlobalLocalizer(_NoMapNeeded(), weights=bad)
+    mine = tmp_path / "mine.pt"
+    shutil.copy(SHIPPED_WEIGHTS.with_name("tracking.pt"), mine)
+    shutil.copy(SHIPPED_WEIGHTS.with_name("tracking.onnx"), mine.with_suffix(".onnx"))
+    with pytest.raises(BadWeightsError, match="not a radar_lidar_loc place_recognition network"):
+        GlobalLocalizer(_NoMapNeeded(), weights=mine)
+    shutil.copy(SHIPPED_WEIGHTS.with_suffix(".onnx"), mine.with_suffix(".onnx"))
+    with pytest.raises(BadWeightsError, match="exported from other weights"):
+        GlobalLocalizer(_NoMapNeeded(), weights=mine)
+
+
+def test_the_onnx_twin_describes_as_the_trained_network(tmp_path):
+    """The place-recognition network the nodes run (its ONNX twin under OpenCV) gives the trained
+    torch network's embeddings and descriptors on real radar scans; `rll export-onnx` writes the
+    shipped twin byte for byte from the shipped weights."""
+    import torch
+
+    from radar_lidar_loc.cli import main
+    from radar_lidar_loc.nn.place_recognition_net import PlaceRecognitionNet
+    from radar_lidar_loc.nn.weights import load_into
+    from radar_lidar_loc.place_recognition.localizer import EmbeddingModel
+    from radar_lidar_loc.radar import PolarScan
+    from radar_lidar_loc.sample_data import OXFORD_SAMPLE
+
+    model = EmbeddingModel()
+    images = np.stack([PolarScan.from_oxford_png(p).to_ring_sector(model.config.rings, model.config.sectors,
+                                                                    model.config.max_range_m)
+                       for p in sorted((OXFORD_SAMPLE / "radar").glob("*.png"))[:5]]).astype(np.float32)
+    emb, desc = model.describe(images)
+    net = PlaceRecognitionNet.from_meta(model.meta)
+    load_into(net, SHIPPED_WEIGHTS)
+    with torch.inference_mode():
+        t_emb, t_desc = net.eval()(torch.from_numpy(images))
+    assert np.abs(emb - t_emb.numpy()).max() < 1e-4 * float(np.abs(t_emb.numpy()).max())
+    assert np.abs(desc - t_desc.numpy()).max() < 1e-5
+    copy = tmp_path / "place_recognition.pt"
+    shutil.copy(SHIPPED_WEIGHTS, copy)
+    assert main(["export-onnx", str(copy)]) == 0
+    assert copy.with_suffix(".onnx").read_bytes() == SHIPPED_WEIGHTS.with_suffix(".onnx").read_bytes()
+    assert EmbeddingModel(copy).hash == model.hash
 
 
 class _OpensAFile:
@@ -491,15 +533,18 @@ def test_node_refuses_to_start_without_map_or_with_bad_weights(tmp_path, ros_env
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"\x00" * 64)
     evil = _malicious_weights(tmp_path)[0]
-    for weights in (bad, evil):
+    corrupt = tmp_path / "corrupt.pt"
+    shutil.copy(SHIPPED_WEIGHTS, corrupt)
+    corrupt.with_suffix(".onnx").write_bytes(b"\x00" * 64)
+    for weights, why in ((bad, "no ONNX twin"), (evil, "no ONNX twin"), (corrupt, "corrupt")):
         p = processes.python([*NODE, "-p", f"map_dir:={tmp_path}", "-p", f"weights:={weights}"], env)
         out, _ = p.communicate(timeout=60)
-        assert p.returncode == 1 and "corrupt" in out
-        # One fatal line naming the file; nothing of torch's (no advice, no warning, no traceback).
+        assert p.returncode == 1 and why in out, out
+        # One fatal line naming the file and what to do; no traceback.
         fatal = [line for line in out.splitlines() if "fatal" in line]
         assert len(fatal) == 1, out
-        _assert_one_line_not_weights(fatal[0], weights)
-        assert "weights_only" not in out and "Traceback" not in out and "Warning" not in out, out
+        assert str(weights) in fatal[0] and "rll " in fatal[0], fatal[0]
+        assert "Traceback" not in out and "Warning" not in out, out
     assert not (tmp_path / "payload_ran").exists()
     p = processes.python(NODE[:2], env)
     out, _ = p.communicate(timeout=60)

@@ -13,12 +13,14 @@ from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.tracking.matcher import (
     LearnedEmbedder,
+    MapSide,
     Matcher,
     MatcherConfig,
     RawEmbedder,
-    candidate_distances,
-    posterior,
+    map_distances,
+    radar_side,
 )
+from radar_lidar_loc.training.candidate_scoring import candidate_distances, posterior
 
 
 @pytest.fixture(scope="module")
@@ -123,18 +125,43 @@ def test_bad_inputs_are_rejected(world):
         MatcherConfig(disc_radius_px=126)
 
 
-def test_fast_warp_equals_torch_warp():
-    from radar_lidar_loc.tracking.matcher import warp_radar, warp_radar_fast
+def test_inference_warp_equals_training_warp():
+    from radar_lidar_loc.tracking.matcher import warp_radar as inference_warp
+    from radar_lidar_loc.training.candidate_scoring import warp_radar
 
     cfg = MatcherConfig()
     e = torch.rand(1, 4, 256, 256, generator=torch.Generator().manual_seed(1))
     angles = torch.tensor([[0.3, -0.05]])
     g = torch.tensor([[0.2, -0.1]])
-    ref = warp_radar(e, angles, g, cfg)
-    fast = warp_radar_fast(e[0].numpy(), angles[0].numpy(), g[0].numpy(), cfg)
-    inner = (slice(None), slice(None), slice(None), slice(20, 236), slice(20, 236))
-    assert torch.allclose(ref[inner], fast[inner], atol=0.03)
-    assert (ref[inner] - fast[inner]).abs().mean() < 0.005
+    ref = warp_radar(e, angles, g, cfg)[0].numpy()
+    fast = inference_warp(e[0].numpy(), angles[0].numpy(), g[0].numpy(), cfg)
+    inner = (slice(None), slice(None), slice(20, 236), slice(20, 236))
+    assert np.allclose(ref[inner], fast[inner], atol=0.03)
+    assert np.abs(ref[inner] - fast[inner]).mean() < 0.005
+
+
+def test_inference_distances_equal_the_trained_ones():
+    """The numpy/OpenCV search the nodes run scores the candidates as training's torch one does:
+    the same distances (up to the warps' difference at the disc's rim) and the same best candidate,
+    on a real radar scan and the shipped network."""
+    from radar_lidar_loc.nn.tracking_net import load_tracking_net
+    from radar_lidar_loc.radar import PolarScan
+    from radar_lidar_loc.sample_data import OXFORD_SAMPLE
+
+    cfg = MatcherConfig()
+    net, _ = load_tracking_net()
+    pngs = sorted((OXFORD_SAMPLE / "radar").glob("*.png"))
+    radar = PolarScan.from_oxford_png(pngs[0]).to_cartesian(0.5, 256)
+    other = PolarScan.from_oxford_png(pngs[1]).to_cartesian(0.5, 256)  # a second real scan as the "map"
+    with torch.inference_mode():
+        e_r = net(torch.from_numpy(radar)[None, None])
+        e_m = net(torch.from_numpy(other)[None, None])
+    phi, g = 0.02, np.array([0.15, -0.2])
+    trained = candidate_distances(e_r, e_m, torch.tensor([phi]), torch.from_numpy(g[None].astype(np.float32)), cfg)[0].numpy()
+    inferred = map_distances(radar_side(e_r[0].numpy(), phi, g, cfg), MapSide.of(e_m[0].numpy()), cfg)
+    assert inferred.shape == trained.shape
+    assert np.abs(inferred - trained).max() < 0.02 * float(np.ptp(trained))
+    assert np.unravel_index(np.argmin(inferred), inferred.shape) == np.unravel_index(np.argmin(trained), trained.shape)
 
 
 def test_fast_motion_compensated_bev_matches_full_compensation():
@@ -185,7 +212,7 @@ def test_doppler_correction_puts_a_ring_back_around_the_sensor():
 
 def test_doppler_correction_follows_what_the_weights_were_trained_on(tmp_path):
     from radar_lidar_loc.errors import BadWeightsError
-    from radar_lidar_loc.nn.tracking_net import training_doppler_beta
+    from radar_lidar_loc.nn.specs import training_doppler_beta
     from radar_lidar_loc.tracking.localizer import Localizer, LocalizerConfig
     from radar_lidar_loc.tracking.scan_matching import make_embedder
 
@@ -209,10 +236,12 @@ def test_doppler_correction_follows_what_the_weights_were_trained_on(tmp_path):
 
 def test_refined_peak_finds_a_minimum_between_grid_points():
     from radar_lidar_loc.tracking.matcher import MatcherConfig, candidate_offsets, refined_peak
+    from radar_lidar_loc.training import candidate_scoring
 
     cfg = MatcherConfig()
-    phi = torch.tensor([0.3])
-    offsets = candidate_offsets(phi, cfg)[0].double().numpy()  # (R, S, S, 3)
+    offsets = candidate_offsets(0.3, cfg)  # (R, S, S, 3)
+    trained = candidate_scoring.candidate_offsets(torch.tensor([0.3]), cfg)[0].double().numpy()
+    assert np.allclose(offsets, trained, atol=1e-6)  # training's candidates are the same
     # A quadratic bowl whose minimum lies between candidates: (0.8 m, -1.3 m, 0.9 deg).
     true = np.array([0.8, -1.3, math.radians(0.9)])
     d = (((offsets[..., :2] - true[:2]) ** 2).sum(-1) / 0.5 ** 2
@@ -268,22 +297,46 @@ def test_a_smaller_window_reaches_as_far_as_its_margin(world):
     assert m.reach_m() == pytest.approx(MatcherConfig().reanchor_distance_m)
 
 
-def test_the_folded_network_embeds_as_the_trained_one_without_the_compiler_stack():
+def test_the_onnx_twin_embeds_as_the_trained_network_without_torch():
     import subprocess
     import sys
 
+    from radar_lidar_loc.nn.onnx_net import OnnxNet
+    from radar_lidar_loc.nn.specs import DEFAULT_TRACKING_WEIGHTS
     from radar_lidar_loc.nn.tracking_net import load_tracking_net
     from radar_lidar_loc.radar import PolarScan
     from radar_lidar_loc.sample_data import OXFORD_SAMPLE
 
     net, _ = load_tracking_net()
     bev = PolarScan.from_oxford_png(sorted((OXFORD_SAMPLE / "radar").glob("*.png"))[0]).to_cartesian(0.5, 256)
-    folded = LearnedEmbedder(net).embed(bev, "radar")
-    plain = LearnedEmbedder(net, fold_batch_norm=False).embed(bev, "radar")
-    assert folded.shape == plain.shape and float((folded - plain).abs().max()) < 1e-4 * float(plain.abs().max())
-    # A process that builds the tracking embedder loads neither sympy nor TorchScript's freezing
-    # (they cost a node ~80 MB resident).
-    code = ("import sys; from radar_lidar_loc.tracking.localizer import LocalizerConfig; "
-            "from radar_lidar_loc.tracking.scan_matching import make_embedder; make_embedder(LocalizerConfig()); "
-            "print('sympy' in sys.modules)")
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"
+    twin = LearnedEmbedder(OnnxNet(DEFAULT_TRACKING_WEIGHTS, "tracking"))
+    with torch.inference_mode():
+        trained = net(torch.from_numpy(bev)[None, None])[0].numpy()  # batch norm not folded
+    for kind in ("radar", "map"):
+        out = twin.embed(bev, kind)
+        assert out.shape == trained.shape and float(np.abs(out - trained).max()) < 1e-4 * float(np.abs(trained).max())
+    assert twin.temperature == pytest.approx(float(net.temperature.detach()))
+    # A process that builds the tracking embedder and matches with it imports no torch (244 MB
+    # resident before its first tensor; docs/performance.md).
+    code = ("import sys, numpy as np; from radar_lidar_loc.tracking.localizer import LocalizerConfig; "
+            "from radar_lidar_loc.tracking.scan_matching import make_embedder; "
+            "from radar_lidar_loc.tracking.matcher import Matcher; from radar_lidar_loc.geometry import Pose2; "
+            "m = Matcher(make_embedder(LocalizerConfig())); m.set_map(np.random.rand(384, 384).astype(np.float32), Pose2()); "
+            "m.match(np.random.rand(256, 256).astype(np.float32), Pose2(1.0, 0.5, 0.1)); "
+            "print(sorted(k for k in sys.modules if k == 'torch' or k.startswith('torch.')))")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "[]"
+
+
+def test_onnx_metadata_round_trip_and_bad_files():
+    from radar_lidar_loc.errors import BadWeightsError
+    from radar_lidar_loc.nn.onnx_metadata import read_metadata, with_metadata
+    from radar_lidar_loc.nn.specs import DEFAULT_TRACKING_WEIGHTS
+
+    shipped = DEFAULT_TRACKING_WEIGHTS.with_suffix(".onnx").read_bytes()
+    meta = read_metadata(shipped)
+    assert set(meta) == {"radar_lidar_loc"}
+    more = with_metadata(shipped, "note", "é" * 300)  # a multi-byte length
+    assert read_metadata(more) == {**meta, "note": "é" * 300}
+    for garbage in (b"\x00" * 64, shipped[: len(shipped) // 2], b"\x0f\x01"):
+        with pytest.raises(BadWeightsError, match="ONNX file"):
+            read_metadata(garbage)

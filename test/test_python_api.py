@@ -156,7 +156,7 @@ def test_wheel_installs_rll_and_the_shipped_weights(tmp_path):
     assert module_file.is_relative_to(site), f"{module_file}: the package must come from the wheel"
     assert weights_dir.is_relative_to(site)
     for name in ("tracking", "place_recognition"):
-        assert (weights_dir / f"{name}.pt").is_file() and (weights_dir / f"{name}.yaml").is_file(), name
+        assert all((weights_dir / f"{name}{ext}").is_file() for ext in (".pt", ".onnx", ".yaml")), name
     assert sorted(p.name for p in (site / "radar_lidar_loc/sim/presets").glob("*.yaml"))
 
     rll = venv / "bin" / "rll"

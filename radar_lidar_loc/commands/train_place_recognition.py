@@ -295,7 +295,7 @@ def run(args: argparse.Namespace) -> int:
         meta = {**model.meta(), "training": {k: record[k] for k in ("command", "git_commit", "created")},
                 "train_seeds": list(cfg.train_seeds), "presets": list(cfg.presets),
                 "extra_worlds": [f"{p}:{s}" for p, s in extra_worlds]}
-        weight_io.save_weights(model.state_dict(), out, meta)
+        weight_io.save_weights(model.state_dict(), out, meta)  # and its ONNX twin, what inference runs
         record["weights_sha256_16"] = weight_io.weights_hash(out)
         rec_path = out.with_suffix(".yaml")
         write_text(rec_path, yaml.safe_dump(record, sort_keys=False))

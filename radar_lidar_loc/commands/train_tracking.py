@@ -19,11 +19,10 @@ from radar_lidar_loc.provenance import git_commit, simulator_provenance
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    # The default path without importing torch (keeps `rll --help` fast); equals
-    # nn.tracking_net.DEFAULT_TRACKING_WEIGHTS.
-    from radar_lidar_loc.nn.weights import WEIGHTS_DIR
+    from radar_lidar_loc.nn.specs import DEFAULT_TRACKING_WEIGHTS
 
-    parser.add_argument("--out", type=Path, default=WEIGHTS_DIR / "tracking.pt", help="weights file to write")
+    parser.add_argument("--out", type=Path, default=DEFAULT_TRACKING_WEIGHTS,
+                        help="weights file to write (its ONNX twin is written beside it)")
     parser.add_argument("--config", type=Path, help="YAML with TrackingTrainConfig fields")
     parser.add_argument("--presets", nargs="+", help="world presets (default: urban riverside campus)")
     parser.add_argument("--seeds", type=int, nargs="+", help="training world seeds (< 1000)")

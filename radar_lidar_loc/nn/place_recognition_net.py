@@ -8,25 +8,14 @@ network commutes with a circular shift along sectors (a yaw) up to the pooling g
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 
 import torch
 from torch import nn
 
-from radar_lidar_loc.nn.fft_descriptor import DESCRIPTOR_SIZE, fft_descriptor
+from radar_lidar_loc.nn.fft_descriptor import fft_descriptor
+from radar_lidar_loc.nn.specs import PlaceRecognitionNetConfig, place_recognition_config
 from radar_lidar_loc.nn.unet import UNet
-
-
-@dataclass(frozen=True)
-class PlaceRecognitionNetConfig:
-    """Architecture; stored in the weights' meta so a file rebuilds the network it was trained with."""
-
-    rings: int = 40
-    sectors: int = 120
-    max_range_m: float = 80.0
-    base_channels: int = 16
-    levels: int = 3
-    descriptor_size: int = DESCRIPTOR_SIZE
 
 
 class PlaceRecognitionNet(nn.Module):
@@ -71,13 +60,4 @@ class PlaceRecognitionNet(nn.Module):
 
     @staticmethod
     def from_meta(meta: dict) -> PlaceRecognitionNet:
-        from radar_lidar_loc.errors import BadWeightsError
-
-        if meta.get("architecture") != "PlaceRecognitionNet" or not isinstance(meta.get("config"), dict):
-            raise BadWeightsError("weights are not a PlaceRecognitionNet (meta 'architecture' differs): "
-                                  "pass the place-recognition weights file")
-        try:
-            cfg = PlaceRecognitionNetConfig(**meta["config"])
-        except TypeError as exc:
-            raise BadWeightsError(f"place-recognition weights have an unknown config: {exc}") from exc
-        return PlaceRecognitionNet(cfg)
+        return PlaceRecognitionNet(place_recognition_config(meta))

@@ -9,26 +9,15 @@ probabilities (learned with the network, stored in the same weights file).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
 from torch import nn
 
-from radar_lidar_loc.errors import BadWeightsError
+from radar_lidar_loc.nn.specs import DEFAULT_TRACKING_WEIGHTS, TrackingNetSpec
 from radar_lidar_loc.nn.unet import UNet
-from radar_lidar_loc.nn.weights import WEIGHTS_DIR, load_into, save_weights
-
-DEFAULT_TRACKING_WEIGHTS = WEIGHTS_DIR / "tracking.pt"
-
-
-@dataclass(frozen=True)
-class TrackingNetSpec:
-    """Architecture of the tracking net (stored in the weights' meta)."""
-
-    out_channels: int = 4
-    base_channels: int = 8
-    levels: int = 3
+from radar_lidar_loc.nn.weights import load_into, save_weights
 
 
 class TrackingNet(nn.Module):
@@ -65,20 +54,7 @@ def load_tracking_net(path: str | Path | None = None) -> tuple[TrackingNet, dict
     return net, meta
 
 
-def training_doppler_beta(meta: dict) -> float:
-    """The `doppler_beta_s` a tracking net's training undid (s; 0 = none), from its weights' record.
-
-    Records written before the option existed have none: those nets were trained on scans with
-    the Doppler shift left in."""
-    import yaml
-
-    try:
-        record = yaml.safe_load(meta.get("record", "") or "") or {}
-        return float((record.get("config") or {}).get("doppler_beta_s", 0.0))
-    except (yaml.YAMLError, AttributeError, TypeError, ValueError) as exc:
-        raise BadWeightsError(f"tracking weights record is unreadable: {exc}") from exc
-
-
 def save_tracking_net(net: TrackingNet, path: str | Path, meta: dict) -> None:
-    """Write the net's weights with its architecture and provenance in `meta`."""
+    """Write the net's weights with its architecture and provenance in `meta` (and their ONNX twin:
+    `nn.weights.save_weights`)."""
     save_weights(net.state_dict(), path, {**meta, "spec": asdict(net.spec)})

@@ -21,29 +21,39 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
 
 def set_threads(n: int | None = None) -> None:
-    """The CPU settings for running the networks: torch's threads limited (default: env
-    RLL_TORCH_THREADS or 1; the target has 2 cores), and freed buffers kept in the heap
+    """The CPU settings for running the networks and the matcher: threads limited (default: env
+    RLL_TORCH_THREADS or 1; the target has 2 cores): OpenCV's (the matcher's warps and DFTs) and,
+    in a process that imported torch (training), torch's; ONNX Runtime's sessions read the same
+    variable (`nn.onnx_net.inference_threads`). Freed buffers are kept in the heap
     (`heap.keep_freed_memory`)."""
-    import torch
+    import sys
+
+    import cv2
 
     from radar_lidar_loc.heap import keep_freed_memory
 
     keep_freed_memory()
-
     n = n or int(os.environ.get("RLL_TORCH_THREADS", "1"))
-    torch.set_num_threads(n)
-    try:
-        torch.set_num_interop_threads(1)
-    except RuntimeError:
-        pass  # already set in this process
+    cv2.setNumThreads(n)
+    torch = sys.modules.get("torch")  # never imported here: the nodes run without it
+    if torch is not None:
+        torch.set_num_threads(n)
+        try:
+            torch.set_num_interop_threads(1)
+        except RuntimeError:
+            pass  # already set in this process
 
 
 def save_weights(state_dict: dict, path: str | Path, meta: dict[str, Any]) -> None:
-    """Write weights atomically (temporary name, then rename)."""
+    """Write weights atomically (temporary name, then rename), and their ONNX twin beside them
+    (`nn.onnx_export`: what inference runs; `meta` names the network)."""
     import torch
+
+    from radar_lidar_loc.nn.onnx_export import export_weights
 
     with atomic_path(path) as tmp:
         torch.save({"state_dict": {k: v.detach().cpu() for k, v in state_dict.items()}, "meta": meta}, tmp)
+    export_weights(path)
 
 
 _NOT_WEIGHTS = "retrain with `rll train ...` or reinstall the package"

@@ -25,6 +25,7 @@ import numpy as np
 from radar_lidar_loc.errors import BadInputError, BadMapError
 from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.nn import weights as weight_io
+from radar_lidar_loc.nn.fft_descriptor import fft_descriptor
 from radar_lidar_loc.place_recognition import index as pr_index
 from radar_lidar_loc.place_recognition.approximate import MIN_KEYFRAMES
 from radar_lidar_loc.place_recognition.descriptors import estimate_yaw
@@ -140,51 +141,47 @@ def confidence_test(dist: np.ndarray, xy: np.ndarray, cfg: GlobalLocalizerConfig
 
 
 class EmbeddingModel:
-    """Loaded place-recognition network: ring x sector images -> embeddings and descriptors."""
+    """Loaded place-recognition network: ring x sector images -> embeddings and descriptors.
+
+    The network runs as its ONNX twin (`nn.onnx_net`); `hash` is the `.pt` weights' content hash,
+    which keys the descriptor caches in map stores (the twin records it and is checked against it).
+    """
 
     def __init__(self, weights: str | Path | None = None) -> None:
-        import torch
-
-        from radar_lidar_loc.nn.place_recognition_net import PlaceRecognitionNet
+        from radar_lidar_loc.nn.onnx_net import OnnxNet
+        from radar_lidar_loc.nn.specs import place_recognition_config
 
         weight_io.set_threads()
         self.path = Path(weights) if weights is not None else SHIPPED_WEIGHTS
-        state, meta = weight_io.load_weights(self.path)
-        self.net = PlaceRecognitionNet.from_meta(meta)
-        try:
-            self.net.load_state_dict(state, strict=True)
-        except RuntimeError as exc:
-            from radar_lidar_loc.errors import BadWeightsError
+        self.net = OnnxNet(self.path, "place_recognition")
+        self.meta = self.net.meta
+        self.config = place_recognition_config(self.meta)
+        self.hash = self.net.source_hash
 
-            raise BadWeightsError(f"weights file {self.path} does not fit the network: {exc}") from exc
-        self.net.eval()
-        self.meta = meta
-        self.hash = weight_io.weights_hash(self.path)
-        self._torch = torch
-
-    @property
-    def config(self):
-        return self.net.config
+    @staticmethod
+    def standardize(images: np.ndarray) -> np.ndarray:
+        """Each image to zero mean and unit (sample) standard deviation, as the network was trained
+        (`PlaceRecognitionNet.standardize`): (N, rings, sectors) -> (N, 1, rings, sectors)."""
+        x = images.astype(np.float64)
+        mean = x.mean(axis=(-2, -1), keepdims=True)
+        std = x.std(axis=(-2, -1), ddof=1, keepdims=True)
+        return ((x - mean) / (std + 1e-6)).astype(np.float32)[:, None]
 
     def describe(self, images: np.ndarray, batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
         """(N, rings, sectors) -> (embeddings (N, rings, sectors) float32, descriptors (N, D) float32)."""
         images = np.asarray(images, dtype=np.float32)
         if images.ndim == 2:
             images = images[None]
-        cfg = self.net.config
+        cfg = self.config
         if images.shape[1:] != (cfg.rings, cfg.sectors):
             raise BadInputError(f"ring x sector images are {images.shape[1:]}, the network expects "
                                 f"{(cfg.rings, cfg.sectors)}")
-        embs, descs = [], []
-        with self._torch.inference_mode():
-            for i in range(0, len(images), batch):
-                e, d = self.net(self._torch.from_numpy(np.ascontiguousarray(images[i:i + batch])))
-                embs.append(e.numpy())
-                descs.append(d.numpy())
-        return np.concatenate(embs), np.concatenate(descs)
+        embs = [self.net.run(self.standardize(images[i:i + batch]))[:, 0] for i in range(0, len(images), batch)]
+        emb = np.concatenate(embs) if embs else np.zeros((0, cfg.rings, cfg.sectors), np.float32)
+        return emb, fft_descriptor(emb, cfg.descriptor_size).astype(np.float32)
 
     def radar_image(self, scan: PolarScan) -> np.ndarray:
-        cfg = self.net.config
+        cfg = self.config
         return scan.to_ring_sector(cfg.rings, cfg.sectors, cfg.max_range_m)
 
 

@@ -36,7 +36,7 @@ from nav_msgs.msg import Odometry
 from std_srvs.srv import Trigger
 
 from radar_lidar_loc.errors import BadInputError, RllError
-from radar_lidar_loc.nn.weights import load_weights
+from radar_lidar_loc.nn.onnx_net import OnnxNet
 from radar_lidar_loc.place_recognition.localizer import SHIPPED_WEIGHTS, GlobalLocalizerConfig
 from radar_lidar_loc.place_recognition.sequence import VELOCITY_WINDOW_S, SequenceConfig, SequenceLocalizer
 from radar_lidar_loc.radar import PolarScan, RadarInputConfig
@@ -102,7 +102,7 @@ class GlobalLocalizerNode:
         self.base_to_radar = self.cfg.base_to_radar()
         t0 = time.perf_counter()
         # Weights first: a bad weights file is reported even when the map is also wrong.
-        load_weights(self.cfg.weights or SHIPPED_WEIGHTS)
+        OnnxNet(self.cfg.weights or SHIPPED_WEIGHTS, "place_recognition")
         # "unknown": a tile found unreadable while verifying is unknown area (reported by
         # `_report_bad_tiles`) instead of an exception that would stop the node.
         store = MapStore(self.cfg.map_dir, bad_tiles="unknown")

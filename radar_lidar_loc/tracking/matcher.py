@@ -17,11 +17,12 @@ the squared Euclidean distance
 
 over the radar's disc w, the two correlations computed by FFT (the map-side spectra once per
 scan crop, the map embedding once per window). Distances (mean per disc pixel) become a softmax
-over all candidates; its moments give the offset mean and its full 3x3 covariance, its per-axis
-marginals the classes the training loss scores. Everything is torch and differentiable.
+over all candidates; its moments give the offset mean and its full 3x3 covariance.
 
-One module, over 400 lines: the candidate search, its posterior and peak, and the two embedders are
-the matcher's one computation (training scores the same functions).
+This module is the inference path: numpy and OpenCV, no torch (the nodes do not import it;
+docs/performance.md, "Memory"). Training scores the same candidates differentiably in torch
+(`training.candidate_scoring`, which also gives the per-axis marginals its loss scores);
+test/test_matcher.py holds the two to the same distances.
 """
 
 from __future__ import annotations
@@ -33,8 +34,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import torch
-import torch.nn.functional as F
 
 from radar_lidar_loc.errors import BadInputError
 from radar_lidar_loc.geometry import Pose2
@@ -108,80 +107,41 @@ class MatcherConfig:
                 or abs(math.degrees(offset[2])) > 0.9 * self.search_deg)
 
 
-@dataclass
-class CandidatePosterior:
-    """Torch outputs of one batched match (B = batch).
-
-    distances: (B, R, S, S) mean squared embedding distance per candidate (theta, row shift, column shift).
-    prob: same shape, softmax over all candidates of one batch item.
-    offsets: (B, R, S, S, 3) candidate offsets delta = (tx m, ty m, theta rad) in the predicted frame.
-    mean: (B, 3) expected offset; cov: (B, 3, 3) covariance of the offset distribution.
-    marg_theta: (B, R); marg_row, marg_col: (B, S) per-axis marginals over the candidate grid.
-    """
-
-    distances: torch.Tensor
-    prob: torch.Tensor
-    offsets: torch.Tensor
-    mean: torch.Tensor
-    cov: torch.Tensor
-    marg_theta: torch.Tensor
-    marg_row: torch.Tensor
-    marg_col: torch.Tensor
+def canvas_coords(n: int, res: float) -> tuple[np.ndarray, np.ndarray]:
+    """Metric coordinates (x, y) in metres of every pixel of an n x n BEV canvas, each (n, n)."""
+    c = ((n - 1) / 2.0 - np.arange(n, dtype=np.float64)) * res
+    return np.broadcast_to(c[:, None], (n, n)), np.broadcast_to(c[None, :], (n, n))
 
 
-def _canvas_coords(n: int, res: float, device=None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Metric coordinates (x, y) of every pixel of an n x n BEV canvas, each (n, n)."""
-    c0 = (n - 1) / 2.0
-    idx = torch.arange(n, dtype=torch.float32, device=device)
-    x = (c0 - idx)[:, None].expand(n, n) * res
-    y = (c0 - idx)[None, :].expand(n, n) * res
-    return x, y
-
-
-def warp_radar(e_radar: torch.Tensor, angles: torch.Tensor, g_frac: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
-    """Place radar embeddings into the correlation canvas rotated and sub-pixel shifted.
-
-    e_radar (B, C, H, W) in the radar frame; angles (B, R) rad (phi + theta); g_frac (B, 2) metres.
-    Output (B, R, C, N, N): out(v) = e_radar(R(angle)^-1 (v - g_frac)), bilinear, zeros outside.
-    """
-    b, c, h, w = e_radar.shape
-    r = angles.shape[1]
-    n, res = cfg.fft_px, cfg.resolution_m
-    vx, vy = _canvas_coords(n, res, e_radar.device)
-    dx = vx[None, None] - g_frac[:, 0, None, None, None]
-    dy = vy[None, None] - g_frac[:, 1, None, None, None]
-    ca, sa = torch.cos(angles)[..., None, None], torch.sin(angles)[..., None, None]
-    qx = ca * dx + sa * dy
-    qy = -sa * dx + ca * dy
-    c0h, c0w = (h - 1) / 2.0, (w - 1) / 2.0
-    rows = c0h - qx / res
-    cols = c0w - qy / res
-    grid = torch.stack([cols / (w - 1) * 2.0 - 1.0, rows / (h - 1) * 2.0 - 1.0], dim=-1).reshape(b * r, n, n, 2)
-    src = e_radar[:, None].expand(b, r, c, h, w).reshape(b * r, c, h, w)
-    out = F.grid_sample(src, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
-    return out.reshape(b, r, c, n, n)
-
-
-def warp_radar_fast(e_radar: np.ndarray, angles: np.ndarray, g_frac: np.ndarray, cfg: MatcherConfig) -> torch.Tensor:
-    """`warp_radar` for one scan at inference, with OpenCV (same geometry; not differentiable).
-
-    e_radar (C, H, W) float32 numpy (C <= 4); angles (R,) rad; g_frac (2,) m -> (1, R, C, N, N).
-    Output pixel (column c, row r) samples the source at the affine map written out in the body.
-    """
-    c_, h, w = e_radar.shape
+def _warp_matrices(angles: np.ndarray, g_frac: np.ndarray, h: int, w: int, cfg: MatcherConfig) -> list[np.ndarray]:
+    """The inverse affine maps (2 x 3, canvas pixel (column, row) -> source pixel) of `warp_radar`,
+    one per angle: out(v) = e_radar(R(angle)^-1 (v - g_frac)) in the BEV convention."""
     n, res = cfg.fft_px, cfg.resolution_m
     c0n, c0h, c0w = (n - 1) / 2.0, (h - 1) / 2.0, (w - 1) / 2.0
     gx, gy = float(g_frac[0]) / res, float(g_frac[1]) / res
+    out = []
+    for a in angles:
+        ca, sa = math.cos(a), math.sin(a)
+        out.append(np.array([[ca, -sa, c0w + sa * (c0n - gx) - ca * (c0n - gy)],
+                             [sa, ca, c0h - ca * (c0n - gx) - sa * (c0n - gy)]]))
+    return out
+
+
+def warp_radar(e_radar: np.ndarray, angles: np.ndarray, g_frac: np.ndarray, cfg: MatcherConfig) -> np.ndarray:
+    """Place a radar embedding into the correlation canvas rotated and sub-pixel shifted (OpenCV).
+
+    e_radar (C, H, W) float32 (C <= 4) in the radar frame; angles (R,) rad (phi + theta); g_frac
+    (2,) m -> (R, C, N, N): out(v) = e_radar(R(angle)^-1 (v - g_frac)), bilinear, zeros outside.
+    """
+    c_, h, w = e_radar.shape
+    n = cfg.fft_px
     hwc = np.ascontiguousarray(np.moveaxis(e_radar, 0, -1))
     out = np.empty((len(angles), c_, n, n), np.float32)
-    for j, a in enumerate(angles):
-        ca, sa = math.cos(a), math.sin(a)
-        m = np.array([[ca, -sa, c0w + sa * (c0n - gx) - ca * (c0n - gy)],
-                      [sa, ca, c0h - ca * (c0n - gx) - sa * (c0n - gy)]])
+    for j, m in enumerate(_warp_matrices(angles, g_frac, h, w, cfg)):
         wimg = cv2.warpAffine(hwc, m, (n, n), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         out[j] = wimg.reshape(n, n, c_).transpose(2, 0, 1)
-    return torch.from_numpy(out)[None]
+    return out
 
 
 @functools.lru_cache(maxsize=4)
@@ -191,131 +151,184 @@ def _radar_disc(h: int, w: int, radius_px: int) -> np.ndarray:
     return ((r * r + c * c) <= radius_px ** 2).astype(np.float32)
 
 
-def disc_mask(g_frac: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
-    """(B, N, N) float mask of the scored radar disc centred at g_frac (metres) in the canvas."""
-    vx, vy = _canvas_coords(cfg.fft_px, cfg.resolution_m, g_frac.device)
-    d2 = (vx[None] - g_frac[:, 0, None, None]) ** 2 + (vy[None] - g_frac[:, 1, None, None]) ** 2
-    return (d2 <= (cfg.disc_radius_px * cfg.resolution_m) ** 2).to(torch.float32)
+def disc_mask(g_frac: np.ndarray, cfg: MatcherConfig) -> np.ndarray:
+    """(N, N) float32 mask of the scored radar disc centred at g_frac (2,) metres in the canvas."""
+    vx, vy = canvas_coords(cfg.fft_px, cfg.resolution_m)
+    d2 = (vx - float(g_frac[0])) ** 2 + (vy - float(g_frac[1])) ** 2
+    return (d2 <= (cfg.disc_radius_px * cfg.resolution_m) ** 2).astype(np.float32)
+
+
+def channels_last(e: np.ndarray) -> np.ndarray:
+    """(C, H, W) float32 -> (H, W, C') contiguous, C' = C padded with a zero channel to even."""
+    c_, h, w = e.shape
+    out = np.empty((h, w, c_ + c_ % 2), np.float32)
+    out[..., :c_] = np.moveaxis(e, 0, -1)
+    if c_ % 2:
+        out[..., -1] = 0.0
+    return out
+
+
+def _complex_pairs(hwc: np.ndarray) -> np.ndarray:
+    """(N, N, C') float32, C' even, the last axis contiguous -> (C' / 2, N, N) complex64: channel
+    2p the real, 2p + 1 the imaginary part of plane p."""
+    return np.ascontiguousarray(hwc.view(np.complex64).transpose(2, 0, 1))
+
+
+def _dft(plane: np.ndarray) -> np.ndarray:
+    """Full 2-D DFT (N, N) complex64 of a complex64 or a real float32 (N, N) plane (OpenCV: on one
+    thread ~1.5 x faster than torch's and ~4 x faster than numpy's per plane here)."""
+    if np.iscomplexobj(plane):
+        plane = plane.view(np.float32).reshape(*plane.shape, 2)
+        return cv2.dft(plane).view(np.complex64)[..., 0]
+    return cv2.dft(plane, flags=cv2.DFT_COMPLEX_OUTPUT).view(np.complex64)[..., 0]
 
 
 @dataclass
 class RadarSide:
-    """The radar half of `candidate_distances` for one placement (phi, g_frac) of a radar embedding:
-    what every map crop it is compared with shares (verification compares one scan with up to 15
-    places at the same placement; `EmbeddedScan` keeps it).
+    """The radar half of the candidate distances for one placement (phi, g_frac) of a radar
+    embedding: what every map crop it is compared with shares (verification compares one scan with
+    up to 15 places at the same placement; `EmbeddedScan` keeps it).
 
-    spectrum: (B, R, C, N, N // 2 + 1) complex rfft2 of the rotated, shifted, disc-masked embedding;
-    energy: (B, R) its sum of squares; mask_spectrum: (B, N, N // 2 + 1) rfft2 of the disc mask;
-    area: (B,) the disc's pixel count.
+    Channels travel in pairs: channel 2p is the real and 2p + 1 the imaginary part of one complex
+    plane (a zero channel pads an odd count). For real x0, x1, m0, m1 the real part of the inverse
+    DFT of conj(DFT(x0 + i x1) * conj(DFT(m0 + i m1))), read at shift s, is corr(x0, m0)(s) +
+    corr(x1, m1)(s): the sum over channels the distance needs, with one complex DFT per pair where
+    one real DFT per channel would cost about as much each.
+
+    spectrum: (R, P, N, N) complex64 full DFTs of the rotated, shifted, disc-masked embedding's
+    channel pairs; energy: (R,) float64 its sum of squares; mask_spectrum: (N, N) complex64 DFT of
+    the disc mask; area: the disc's pixel count.
     """
 
-    spectrum: torch.Tensor
-    energy: torch.Tensor
-    mask_spectrum: torch.Tensor
-    area: torch.Tensor
+    spectrum: np.ndarray
+    energy: np.ndarray
+    mask_spectrum: np.ndarray
+    area: float
 
 
-def radar_side(e_radar: torch.Tensor, phi: torch.Tensor, g_frac: torch.Tensor, cfg: MatcherConfig,
-               fast_warp: bool = False) -> RadarSide:
-    """The radar half of `candidate_distances` (its arguments; `RadarSide`)."""
-    thetas = torch.as_tensor(cfg.thetas_rad, dtype=torch.float32, device=e_radar.device)
-    angles = phi[:, None].to(torch.float32) + thetas[None, :]
-    mask = disc_mask(g_frac, cfg)  # (B, N, N)
-    if fast_warp and e_radar.shape[0] == 1 and e_radar.shape[1] <= 4 and not e_radar.requires_grad:
-        # Inference: mask in the radar frame first (the disc maps onto the canvas disc), so the
-        # warped image needs no second pass; it differs from the training path only at the rim.
-        masked = e_radar[0].numpy() * _radar_disc(e_radar.shape[-2], e_radar.shape[-1], cfg.disc_radius_px)
-        a = warp_radar_fast(masked, angles[0].numpy(), g_frac[0].numpy(), cfg)
-    else:
-        a = warp_radar(e_radar, angles, g_frac, cfg) * mask[:, None, None]
-    return RadarSide(torch.fft.rfft2(a), (a * a).sum(dim=(2, 3, 4)), torch.fft.rfft2(mask),
-                     mask.sum(dim=(1, 2)).clamp_min(1.0))
+def radar_side(e_radar: np.ndarray, phi: float, g_frac: np.ndarray, cfg: MatcherConfig) -> RadarSide:
+    """The radar half of the distances: e_radar (C, H, W) float32 (C <= 4) placed at (phi rad,
+    g_frac (2,) m)."""
+    c_, h, w = e_radar.shape
+    n = cfg.fft_px
+    # Masked in the radar frame first (the disc maps onto the canvas disc), so the warped image
+    # needs no second pass; it differs from training's grid_sample path only at the rim.
+    hwc = channels_last(e_radar * _radar_disc(h, w, cfg.disc_radius_px))
+    angles = phi + cfg.thetas_rad
+    spectrum = np.empty((len(angles), hwc.shape[-1] // 2, n, n), np.complex64)
+    energy = np.empty(len(angles))
+    for j, m in enumerate(_warp_matrices(angles, g_frac, h, w, cfg)):
+        warped = cv2.warpAffine(hwc, m, (n, n), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=0).reshape(n, n, -1)
+        flat = warped.reshape(-1)
+        energy[j] = float(np.dot(flat, flat))
+        for p, plane in enumerate(_complex_pairs(warped)):
+            spectrum[j, p] = _dft(plane)
+    mask = disc_mask(g_frac, cfg)
+    return RadarSide(spectrum, energy, _dft(mask), max(float(mask.sum()), 1.0))
+
+
+@dataclass
+class MapSide:
+    """A map embedding prepared for the search, once per window: hwc (W, W, C') float32 channels
+    last (`channels_last`), sq (W, W) float32 the sum of squares over channels. `crop` gives the
+    N x N part a match reads (views, no copies)."""
+
+    hwc: np.ndarray
+    sq: np.ndarray
+
+    @staticmethod
+    def of(e_map: np.ndarray) -> MapSide:
+        """From a (C, W, W) float32 embedding."""
+        return MapSide(channels_last(e_map), np.einsum("cij,cij->ij", e_map, e_map))
+
+    def crop(self, r0: int, c0: int, n: int) -> MapSide:
+        return MapSide(self.hwc[r0:r0 + n, c0:c0 + n], self.sq[r0:r0 + n, c0:c0 + n])
 
 
 @functools.lru_cache(maxsize=4)
-def _shift_window_dft(n: int, search_px: int, device: str) -> tuple[torch.Tensor, torch.Tensor]:
-    """The inverse real 2-D DFT of an (n, n // 2 + 1) half spectrum X of a real correlation,
-    evaluated at the search's shifts only, for the conjugate spectrum: irfft2(conj(X))[u, v] =
-    Re(A @ X @ B)[u, v] for u, v in -search_px..search_px (mod n). A (S, n) sums the rows, B
-    (n // 2 + 1, S) the half columns, each counted twice but the first and the Nyquist one
-    (irfft2's Hermitian extension), both with irfft2's 1 / n. The conjugate, because the product
-    is formed as radar spectrum x conjugate map spectrum: torch multiplies by a lazily conjugated
-    tensor ~4 x slower, and the map's is the smaller one to resolve.
-
-    Built outside inference mode: cached, the matrices serve inference and training alike, and an
-    inference tensor cannot enter a graph autograd records (training validates, in inference
-    mode, before its first step)."""
-    with torch.inference_mode(False):
-        shifts = (torch.arange(-search_px, search_px + 1, dtype=torch.float64) % n)
-        k1 = torch.arange(n, dtype=torch.float64)
-        a = torch.exp(-2j * math.pi * shifts[:, None] * k1[None, :] / n) / n
-        nf = n // 2 + 1
-        weight = torch.full((nf,), 2.0, dtype=torch.float64)
-        weight[0] = 1.0
-        if n % 2 == 0:
-            weight[-1] = 1.0
-        k2 = torch.arange(nf, dtype=torch.float64)
-        b = weight[:, None] * torch.exp(-2j * math.pi * k2[:, None] * shifts[None, :] / n) / n
-        return a.to(torch.complex64).to(device), b.to(torch.complex64).to(device)
+def shift_window_dft(n: int, search_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """The real part of the inverse 2-D DFT of the conjugate of an (n, n) spectrum Q, evaluated at
+    the search's shifts only, from Q's Hermitian fold H (`_hermitian_fold`, n x (n // 2 + 1)):
+    Re(idft2(conj(Q)))[u, v] = Re(A @ H @ B)[u, v] for u, v in -search_px..search_px (mod n).
+    A (S, n) holds the DFT's rows at those shifts, B (n // 2 + 1, S) its first half of columns,
+    both with 1 / n; complex64. Q is formed as radar spectrum x conjugate map spectrum."""
+    shifts = np.arange(-search_px, search_px + 1, dtype=np.float64) % n
+    k1 = np.arange(n, dtype=np.float64)
+    a = np.exp(-2j * math.pi * shifts[:, None] * k1[None, :] / n) / n
+    k2 = np.arange(n // 2 + 1, dtype=np.float64)
+    b = np.exp(-2j * math.pi * k2[:, None] * shifts[None, :] / n) / n
+    return a.astype(np.complex64), b.astype(np.complex64)
 
 
-def map_distances(side: RadarSide, e_map: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
-    """The map half of `candidate_distances`: `side` compared with map embeddings e_map (B, C, N, N)
-    -> (B, R, S, S) mean squared distances. The correlations are transformed back only at the
-    S x S shifts searched (`_shift_window_dft`: 6 x less work than a full inverse FFT)."""
-    n = cfg.fft_px
-    e_map = e_map.contiguous()
-    a, b = _shift_window_dft(n, cfg.search_px, str(e_map.device))
-    fm_conj = torch.fft.rfft2(e_map).conj().resolve_conj()[:, None]
-    cross_w = (a @ (side.spectrum * fm_conj).sum(dim=2) @ b).real  # (B, R, S, S)
-    fmsq_conj = torch.fft.rfft2((e_map * e_map).sum(dim=1)).conj().resolve_conj()
-    t2_w = (a @ (side.mask_spectrum * fmsq_conj) @ b).real  # (B, S, S)
-    d = side.energy[:, :, None, None] + t2_w[:, None] - 2.0 * cross_w
-    return d / side.area[:, None, None, None]
+def _hermitian_fold(q: np.ndarray) -> np.ndarray:
+    """(..., n, n) spectra -> (..., n, n // 2 + 1): column k2 plus the conjugate of the mirrored
+    entry Q[-k1, -k2] for 0 < k2 < n / 2. The real part of an inverse DFT sees a spectrum only
+    through this fold (the mirrored term is the conjugate of its own), so the search transforms
+    back half the columns."""
+    n = q.shape[-1]
+    half = n // 2 + 1
+    last = half - 1 if n % 2 == 0 else half  # the Nyquist column (even n) is its own mirror
+    out = q[..., :half].copy()
+    cols = slice(n - 1, n - last, -1)  # -k2 for k2 = 1 .. last - 1
+    for dst, src in ((out[..., :1, 1:last], q[..., :1, cols]), (out[..., 1:, 1:last], q[..., n - 1:0:-1, cols])):
+        dst.real += src.real  # + conj(src), in place on strided views
+        dst.imag -= src.imag
+    return out
 
 
-def candidate_distances(e_radar: torch.Tensor, e_map: torch.Tensor, phi: torch.Tensor, g_frac: torch.Tensor,
-                        cfg: MatcherConfig, fast_warp: bool = False) -> torch.Tensor:
-    """Mean squared embedding distance for every candidate, (B, R, S, S).
+def map_distances(side: RadarSide, crop: MapSide, cfg: MatcherConfig) -> np.ndarray:
+    """The map half: `side` compared with an N x N map crop (`MapSide.crop`) -> (R, S, S) mean
+    squared distances, float64. Index [j, i, k] is theta_j and canvas shift (row i - K, column
+    k - K), i.e. s = (-(i - K), -(k - K)) * res. The correlations are transformed back only at the
+    S x S shifts searched (`shift_window_dft`)."""
+    a, b = shift_window_dft(cfg.fft_px, cfg.search_px)
+    # D = energy + corr(disc, sum_c e_m,c^2) - 2 sum_c corr(e_r,c, e_m,c): one spectrum per rotation.
+    q = np.empty(side.spectrum.shape[:1] + side.spectrum.shape[2:], np.complex64)
+    q[:] = side.mask_spectrum * np.conj(_dft(np.ascontiguousarray(crop.sq)))
+    term = np.empty_like(q)
+    for p, plane in enumerate(_complex_pairs(crop.hwc)):
+        np.multiply(side.spectrum[:, p], np.conj(_dft(plane)) * np.float32(-2.0), out=term)
+        q += term
+    return (side.energy[:, None, None] + (a @ _hermitian_fold(q) @ b).real) / side.area
 
-    e_radar (B, C, H, W): radar embedding in the predicted radar frame. e_map (B, C, N, N): map
-    embedding in a frame K with K^-1 P = (g_frac, phi); phi (B,) rad, g_frac (B, 2) m. Index
-    [b, j, i, k] is theta_j and canvas shift (row i - K, column k - K), i.e. s = (-(i - K), -(k - K)) * res.
-    Computed as `map_distances(radar_side(...), e_map)`.
-    """
-    return map_distances(radar_side(e_radar, phi, g_frac, cfg, fast_warp), e_map, cfg)
 
-
-def candidate_offsets(phi: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
-    """(B, R, S, S, 3) offsets delta = (tx, ty, theta) in the predicted frame for each candidate."""
+def candidate_offsets(phi: float, cfg: MatcherConfig) -> np.ndarray:
+    """(R, S, S, 3) offsets delta = (tx m, ty m, theta rad) in the predicted frame per candidate."""
     res, kk = cfg.resolution_m, cfg.search_px
-    thetas = torch.as_tensor(cfg.thetas_rad, dtype=torch.float32, device=phi.device)
-    k = torch.arange(-kk, kk + 1, dtype=torch.float32, device=phi.device)
-    sx = (-k * res)[:, None].expand(len(k), len(k))
-    sy = (-k * res)[None, :].expand(len(k), len(k))
-    c, s = torch.cos(phi)[:, None, None], torch.sin(phi)[:, None, None]
-    tx = c * sx + s * sy  # t = R(-phi) s
-    ty = -s * sx + c * sy
-    b, r = phi.shape[0], len(thetas)
-    tx = tx[:, None].expand(b, r, len(k), len(k))
-    ty = ty[:, None].expand(b, r, len(k), len(k))
-    th = thetas[None, :, None, None].expand(b, r, len(k), len(k))
-    return torch.stack([tx, ty, th], dim=-1)
+    k = np.arange(-kk, kk + 1, dtype=np.float64)
+    sx, sy = np.meshgrid(-k * res, -k * res, indexing="ij")
+    c, s = math.cos(phi), math.sin(phi)
+    r = len(cfg.thetas_rad)
+    out = np.empty((r, len(k), len(k), 3))
+    out[..., 0] = c * sx + s * sy  # t = R(-phi) s
+    out[..., 1] = -s * sx + c * sy
+    out[..., 2] = cfg.thetas_rad[:, None, None]
+    return out
 
 
-def posterior(distances: torch.Tensor, temperature: torch.Tensor | float, phi: torch.Tensor,
-              cfg: MatcherConfig) -> CandidatePosterior:
-    """Softmax of -distance / temperature over all candidates, its moments and marginals."""
-    b = distances.shape[0]
-    logits = -distances / temperature
-    prob = torch.softmax(logits.reshape(b, -1), dim=1).reshape(distances.shape)
+@dataclass
+class Posterior:
+    """Softmax over the candidates of one match. prob (R, S, S); offsets (R, S, S, 3) (m, m, rad);
+    mean (3,) the expected offset; cov (3, 3) its covariance (m^2, m*rad, rad^2)."""
+
+    prob: np.ndarray
+    offsets: np.ndarray
+    mean: np.ndarray
+    cov: np.ndarray
+
+
+def posterior(distances: np.ndarray, temperature: float, phi: float, cfg: MatcherConfig) -> Posterior:
+    """Softmax of -distance / temperature over all candidates (R, S, S) and its moments."""
+    logits = -np.asarray(distances, dtype=np.float64) / temperature
+    prob = np.exp(logits - logits.max())
+    prob /= prob.sum()
     offsets = candidate_offsets(phi, cfg)
-    p = prob[..., None]
-    mean = (p * offsets).sum(dim=(1, 2, 3))
-    centred = offsets - mean[:, None, None, None, :]
-    cov = torch.einsum("brijk,brijl->bkl", p * centred, centred)
-    return CandidatePosterior(distances, prob, offsets, mean, cov,
-                              prob.sum(dim=(2, 3)), prob.sum(dim=(1, 3)), prob.sum(dim=(1, 2)))
+    flat_p, flat_o = prob.reshape(-1), offsets.reshape(-1, 3)
+    mean = flat_p @ flat_o
+    centred = flat_o - mean
+    cov = (centred * flat_p[:, None]).T @ centred
+    return Posterior(prob, offsets, mean, cov)
 
 
 def _parabola_vertex(v: np.ndarray, k: int) -> float:
@@ -350,8 +363,9 @@ def refined_peak(distances: np.ndarray, offsets: np.ndarray, cfg: MatcherConfig)
 
 # ---------------------------------------------------------------------------------------- embedders
 class LearnedEmbedder:
-    """Embeds BEV images with a `TrackingNet` (inference: eval mode, no grad, channels-last).
+    """Embeds BEV images with the tracking net's ONNX twin (`nn.onnx_net.OnnxNet`, kind "tracking").
 
+    temperature: the softmax temperature trained with the net (its twin's metadata).
     doppler_corrected: the net was trained on radar BEVs with the Doppler range shift undone
     (`tracking.bev`); a net trained without it learned its training speeds' average shift and
     must get uncorrected BEVs.
@@ -359,18 +373,16 @@ class LearnedEmbedder:
 
     name = "shared_embedding"
 
-    def __init__(self, net, fold_batch_norm: bool = True, doppler_corrected: bool = False) -> None:
-        self.doppler_corrected = doppler_corrected
-        self.net = net.eval().to(memory_format=torch.channels_last)
-        self.temperature = float(net.temperature.detach())
-        # Batch norm folded into the convolutions: ~20 % faster on CPU (`UNet.folded`).
-        self._fn = net.unet.folded().to(memory_format=torch.channels_last) if fold_batch_norm else self.net
+    def __init__(self, net) -> None:
+        from radar_lidar_loc.nn.specs import training_doppler_beta
 
-    @torch.inference_mode()
-    def embed(self, image: np.ndarray, kind: str) -> torch.Tensor:
-        """(W, W) float32 image -> (C, W, W) embedding; `kind` is 'radar' or 'map' (same net)."""
-        x = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))[None, None]
-        return self._fn(x.contiguous(memory_format=torch.channels_last))[0].contiguous()
+        self.net = net
+        self.temperature = float(net.info["temperature"])
+        self.doppler_corrected = training_doppler_beta(net.meta) > 0
+
+    def embed(self, image: np.ndarray, kind: str) -> np.ndarray:
+        """(W, W) float32 image -> (C, W, W) float32 embedding; `kind` is 'radar' or 'map' (same net)."""
+        return self.net.run(np.asarray(image, dtype=np.float32)[None, None])[0]
 
 
 class RawEmbedder:
@@ -387,12 +399,12 @@ class RawEmbedder:
     def __init__(self, spread_fraction: float = 0.08) -> None:
         self.spread_fraction = spread_fraction
 
-    def embed(self, image: np.ndarray, kind: str) -> torch.Tensor:
+    def embed(self, image: np.ndarray, kind: str) -> np.ndarray:
         img = np.asarray(image, dtype=np.float32)
         if kind == "radar":
             scale = float(np.percentile(img, 99)) or 1.0
             img = np.clip(img / scale, 0.0, 1.0)
-        return torch.from_numpy(np.ascontiguousarray(img))[None]
+        return np.ascontiguousarray(img)[None]
 
 
 # ---------------------------------------------------------------------------------------- matcher
@@ -421,11 +433,11 @@ class EmbeddedScan:
     """A radar BEV (radar frame) embedded once, with its `RadarSide` per placement kept, so that one
     scan matched at several poses pays the network and the radar-side FFTs once per placement.
 
-    embedding: (1, C, W, W) torch tensor; `side(phi, g_frac)` the radar half for that placement
+    embedding: (C, W, W) float32; `side(phi, g_frac)` the radar half for that placement
     (phi rad, g_frac (2,) m), cached for the last `keep` placements.
     """
 
-    def __init__(self, embedding: torch.Tensor, cfg: MatcherConfig, keep: int = 4) -> None:
+    def __init__(self, embedding: np.ndarray, cfg: MatcherConfig, keep: int = 4) -> None:
         self.embedding = embedding
         self.cfg = cfg
         self.keep = keep
@@ -436,8 +448,7 @@ class EmbeddedScan:
         key = (round(phi, 9), round(g_frac[0], 9), round(g_frac[1], 9))
         hit = self._sides.get(key)
         if hit is None:
-            hit = radar_side(self.embedding, torch.tensor([phi], dtype=torch.float32),
-                             torch.tensor([g_frac], dtype=torch.float32), self.cfg, fast_warp=True)
+            hit = radar_side(self.embedding, phi, np.asarray(g_frac, dtype=np.float64), self.cfg)
             if len(self._sides) >= self.keep:
                 self._sides.pop(next(iter(self._sides)))
             self._sides[key] = hit
@@ -456,7 +467,8 @@ class Matcher:
         self.embedder = embedder
         self.cfg = cfg or MatcherConfig()
         self.anchor: Pose2 | None = None
-        self._e_map: torch.Tensor | None = None
+        self._e_map: np.ndarray | None = None
+        self._map_side: MapSide | None = None
         self.windows_embedded = 0
 
     def has_map(self) -> bool:
@@ -478,7 +490,7 @@ class Matcher:
         return (max(abs(g.x), abs(g.y)) > self.reach_m()
                 or abs(math.degrees(g.yaw)) > self.cfg.reanchor_yaw_deg)
 
-    def embed_window(self, window: np.ndarray) -> torch.Tensor:
+    def embed_window(self, window: np.ndarray) -> np.ndarray:
         """A map window (square, at least fft_px + 2 pixels, BEV convention) checked and embedded
         -> (C, W, W); `set_embedded_map` takes it."""
         window = np.asarray(window, dtype=np.float32)
@@ -494,14 +506,16 @@ class Matcher:
         """Embed a map window (BEV convention, centred at `anchor`, map frame; `embed_window`)."""
         self.set_embedded_map(self.embed_window(window), anchor)
 
-    def set_embedded_map(self, embedding: torch.Tensor, anchor: Pose2) -> None:
+    def set_embedded_map(self, embedding: np.ndarray, anchor: Pose2) -> None:
         """Use an already embedded window (`embed_window`'s output) centred at `anchor`."""
         self._e_map = embedding
+        self._map_side = MapSide.of(embedding)
         self.anchor = anchor
         self.windows_embedded += 1
 
     def clear_map(self) -> None:
         self._e_map = None
+        self._map_side = None
         self.anchor = None
 
     def embed_scan(self, radar_bev: np.ndarray) -> EmbeddedScan:
@@ -509,8 +523,7 @@ class Matcher:
         bev = np.asarray(radar_bev, dtype=np.float32)
         if bev.shape != (self.cfg.radar_px, self.cfg.radar_px):
             raise BadInputError(f"radar BEV must be {self.cfg.radar_px} x {self.cfg.radar_px}, got {bev.shape}")
-        with torch.inference_mode():
-            return EmbeddedScan(self.embedder.embed(bev, "radar")[None], self.cfg)
+        return EmbeddedScan(self.embedder.embed(bev, "radar"), self.cfg)
 
     def match(self, radar: np.ndarray | EmbeddedScan, predicted: Pose2) -> MatchResult:
         """Match a radar BEV (radar_px square, radar frame), or a scan already embedded
@@ -518,7 +531,7 @@ class Matcher:
         map frame)."""
         t0 = time.perf_counter()
         cfg = self.cfg
-        if self._e_map is None or self.anchor is None:
+        if self._map_side is None or self._e_map is None or self.anchor is None:
             raise BadInputError("matcher has no map window: call set_map first")
         scan = radar if isinstance(radar, EmbeddedScan) else self.embed_scan(radar)
         g = self.anchor.inverse() @ predicted
@@ -527,23 +540,18 @@ class Matcher:
         m0r, m0c = (a - n) // 2 + i_r, (a - n) // 2 + i_c
         if not (0 <= m0r <= a - n and 0 <= m0c <= a - n):
             raise BadInputError(f"predicted pose is {g.x:.1f}, {g.y:.1f} m from the map window centre: outside the window")
-        phi = torch.tensor([g.yaw], dtype=torch.float32)
-        with torch.inference_mode():
-            side = scan.side(g.yaw, (g.x + i_r * res, g.y + i_c * res))
-            crop = self._e_map[:, m0r:m0r + n, m0c:m0c + n][None]
-            d = map_distances(side, crop, cfg)
-            temp = self.embedder.temperature
-            if temp is None:  # handcrafted: scale by this scan's own spread of distances
-                flat = d.reshape(-1)
-                temp = max(float(self.embedder.spread_fraction * (flat.median() - flat.min())), 1e-9)
-            post = posterior(d, temp, phi, cfg)
-        mean = post.mean[0].double().numpy()
-        cov = post.cov[0].double().numpy()
+        side = scan.side(g.yaw, (g.x + i_r * res, g.y + i_c * res))
+        d = map_distances(side, self._map_side.crop(m0r, m0c, n), cfg)
+        temp = self.embedder.temperature
+        if temp is None:  # handcrafted: scale by this scan's own spread of distances
+            temp = max(float(self.embedder.spread_fraction * (np.median(d) - d.min())), 1e-9)
+        post = posterior(d, temp, g.yaw, cfg)
+        mean, cov = post.mean, post.cov
         # Edge test on the posterior mean (mass near the search border), and with peak_offset on
         # the reported peak too.
         edge = cfg.near_search_edge(mean)
         if cfg.peak_offset:
-            peak = refined_peak(d[0].double().numpy(), post.offsets[0].double().numpy(), cfg)
+            peak = refined_peak(d, post.offsets, cfg)
             # A best candidate on the border is no local optimum (the true one may lie beyond the
             # range): a look-alike one street-period along a corridor shows up like this.
             edge = edge or cfg.near_search_edge(peak)
@@ -552,9 +560,9 @@ class Matcher:
         # A candidate grid cannot resolve below its own spacing: floor the variances accordingly.
         floor = np.diag([(res ** 2) / 12.0, (res ** 2) / 12.0, math.radians(cfg.rotation_step_deg) ** 2 / 12.0])
         cov = 0.5 * (cov + cov.T) + floor
-        p = post.prob.reshape(-1).double()
-        entropy = float(-(p * torch.log(p.clamp_min(1e-30))).sum())
-        confidence = 1.0 - entropy / math.log(p.numel())
+        p = post.prob.reshape(-1)
+        entropy = float(-(p * np.log(np.maximum(p, 1e-30))).sum())
+        confidence = 1.0 - entropy / math.log(p.size)
         offset = Pose2(float(mean[0]), float(mean[1]), float(mean[2]))
         return MatchResult(mean, cov, predicted @ offset, float(d.min()), confidence, edge,
                            (time.perf_counter() - t0) * 1000.0)

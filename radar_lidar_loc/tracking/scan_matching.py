@@ -32,12 +32,12 @@ def make_embedder(cfg):
     `cfg.weights`, "" = shipped; loads the weights)."""
     if cfg.method == "handcrafted":
         return RawEmbedder()
-    from radar_lidar_loc.nn.tracking_net import load_tracking_net, training_doppler_beta
+    from radar_lidar_loc.nn.onnx_net import OnnxNet
+    from radar_lidar_loc.nn.specs import DEFAULT_TRACKING_WEIGHTS
     from radar_lidar_loc.nn.weights import set_threads
 
     set_threads()
-    net, meta = load_tracking_net(cfg.weights or None)
-    return LearnedEmbedder(net, doppler_corrected=training_doppler_beta(meta) > 0)
+    return LearnedEmbedder(OnnxNet(cfg.weights or DEFAULT_TRACKING_WEIGHTS, "tracking"))
 
 
 class ScanMatcher:
@@ -64,7 +64,7 @@ class ScanMatcher:
 
     def warm_up(self) -> None:
         """Run the network at each image size it will see, so the first real scan does not pay
-        torch's first-call set-up (~0.15 s on the 2-core machine, quiet)."""
+        the runtime's first-call set-up for that size."""
         for size, kind in ((self.cfg.radar_px, "radar"), (self.cfg.anchor_px, "map")):
             for _ in range(2):
                 self.embedder.embed(np.zeros((size, size), np.float32), kind)

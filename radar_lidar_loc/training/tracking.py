@@ -37,8 +37,9 @@ from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.nn.tracking_net import TrackingNet, TrackingNetSpec
 from radar_lidar_loc.tracking.bev import radar_bev
 from radar_lidar_loc.tracking.map_window import MapWindowConfig, binary_window
-from radar_lidar_loc.tracking.matcher import MatcherConfig, candidate_distances, posterior
+from radar_lidar_loc.tracking.matcher import MatcherConfig
 from radar_lidar_loc.training import runtime as rtm
+from radar_lidar_loc.training.candidate_scoring import candidate_distances, posterior
 
 EVAL_SEED_MIN = 1000
 

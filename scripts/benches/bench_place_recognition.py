@@ -12,7 +12,6 @@ def register(bench, timeit) -> None:
     def bench_place_recognition() -> dict:
 
         import numpy as np
-        import torch
 
         from radar_lidar_loc.place_recognition.approximate import faiss_available
         from radar_lidar_loc.place_recognition.localizer import EmbeddingModel
@@ -24,11 +23,10 @@ def register(bench, timeit) -> None:
         scan = PolarScan.from_oxford_png(sorted(oxford.glob("*.png"))[0])
         model = EmbeddingModel()
         img = scan.to_ring_sector()
-        with torch.no_grad():
-            out = {
-                "radar ring x sector image": timeit(lambda: scan.to_ring_sector()),
-                "shared U-Net + |FFT| descriptor (1 scan)": timeit(lambda: model.describe(img[None].astype(np.float32))),
-            }
+        out = {
+            "radar ring x sector image": timeit(lambda: scan.to_ring_sector()),
+            "shared U-Net + |FFT| descriptor (1 scan)": timeit(lambda: model.describe(img[None].astype(np.float32))),
+        }
         ann = faiss_available()
         for km in KMS:
             n = km * 500

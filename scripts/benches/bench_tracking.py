@@ -21,7 +21,6 @@ import numpy as np
 def register(bench, timeit) -> None:
     @bench("tracking")
     def bench_tracking() -> dict:
-        import torch
         from rclpy.serialization import deserialize_message, serialize_message
         from sensor_msgs.msg import Image
 
@@ -95,19 +94,17 @@ def register(bench, timeit) -> None:
             side = scan_e.side(*placement)
             n = mc.fft_px
             lo_r, lo_c = (mc.anchor_px - n) // 2 + i_r, (mc.anchor_px - n) // 2 + i_c
-            crop = m._e_map[:, lo_r:lo_r + n, lo_c:lo_c + n][None]
-            with torch.inference_mode():
-                out[f"{name}: stage search, map side (crop spectra, products, inverse)"] = timeit(
-                    lambda side=side, crop=crop: map_distances(side, crop, mc), repeat=20)
-                d = map_distances(side, crop, mc)
-                temp = emb.temperature or 0.05
-                phi = torch.tensor([g.yaw], dtype=torch.float32)
+            crop = m._map_side.crop(lo_r, lo_c, n)
+            out[f"{name}: stage search, map side (crop spectra, products, inverse)"] = timeit(
+                lambda side=side, crop=crop: map_distances(side, crop, mc), repeat=20)
+            d = map_distances(side, crop, mc)
+            temp = emb.temperature or 0.05
 
-                def peak(d=d, temp=temp, phi=phi):
-                    post = posterior(d, temp, phi, mc)
-                    refined_peak(d[0].double().numpy(), post.offsets[0].double().numpy(), mc)
+            def peak(d=d, temp=temp, phi=g.yaw):
+                post = posterior(d, temp, phi, mc)
+                refined_peak(d, post.offsets, mc)
 
-                out[f"{name}: stage posterior, peak and covariance"] = timeit(peak, repeat=20)
+            out[f"{name}: stage posterior, peak and covariance"] = timeit(peak, repeat=20)
             r1 = m.match(bev1, pred)
 
             def filter_step(ekf=ekf, r1=r1):

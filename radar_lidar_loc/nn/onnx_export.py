@@ -1,0 +1,63 @@
+"""Export a trained network to its ONNX twin (`nn.onnx_net`): the U-Net with batch norm folded,
+dynamic batch and image size, the weights file's meta in the model's metadata. Needs torch and the
+metadata written by `nn.onnx_metadata`; running the twin needs no torch.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import warnings
+from pathlib import Path
+
+import torch
+
+from radar_lidar_loc.atomic_files import atomic_path
+from radar_lidar_loc.errors import BadWeightsError
+from radar_lidar_loc.nn.onnx_metadata import with_metadata
+from radar_lidar_loc.nn.onnx_net import META_KEY, onnx_twin
+from radar_lidar_loc.nn.weights import load_weights, weights_hash
+
+OPSET = 17
+
+
+def export_unet(unet, example: torch.Tensor, path: str | Path, info: dict) -> Path:
+    """Write `unet` (a `UNet`; folded here) as ONNX to `path` with `info` (JSON) under `META_KEY`."""
+    folded = unet.folded().eval()
+    buf = io.BytesIO()
+    with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
+        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
+        torch.onnx.export(folded, (example,), buf, dynamo=False, opset_version=OPSET,
+                          input_names=["image"], output_names=["embedding"],
+                          dynamic_axes={"image": {0: "n", 2: "h", 3: "w"}, "embedding": {0: "n", 2: "h", 3: "w"}})
+    model = with_metadata(buf.getvalue(), META_KEY, json.dumps(info, sort_keys=True))
+    with atomic_path(path) as tmp:
+        Path(tmp).write_bytes(model)
+    return Path(path)
+
+
+def export_weights(weights: str | Path, out: str | Path | None = None) -> Path:
+    """The ONNX twin of a tracking or place-recognition weights file (default: beside it)."""
+    weights = Path(weights)
+    _, meta = load_weights(weights)
+    info = {"source_sha256_16": weights_hash(weights), "source_name": weights.name, "meta": meta}
+    if meta.get("architecture") == "PlaceRecognitionNet":
+        from radar_lidar_loc.nn.place_recognition_net import PlaceRecognitionNet
+        from radar_lidar_loc.nn.weights import load_into
+
+        net = PlaceRecognitionNet.from_meta(meta)
+        load_into(net, weights)
+        cfg = net.config
+        info["kind"] = "place_recognition"
+        example = torch.zeros(1, 1, cfg.rings, cfg.sectors)
+    elif "spec" in meta:
+        from radar_lidar_loc.nn.tracking_net import load_tracking_net
+
+        net, _ = load_tracking_net(weights)
+        info["kind"] = "tracking"
+        info["temperature"] = float(net.temperature.detach())
+        example = torch.zeros(1, 1, 256, 256)
+    else:
+        raise BadWeightsError(f"weights file {weights} is neither a tracking nor a place-recognition network "
+                              "(its meta has no 'spec' or 'architecture'): pass a file `rll train` wrote")
+    return export_unet(net.unet, example, out or onnx_twin(weights), info)
