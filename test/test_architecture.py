@@ -56,3 +56,14 @@ def test_nn_is_below_place_recognition_and_tracking_and_place_recognition_below_
                            for n in names), (rel, names)
         if _package(rel) == "place_recognition":
             assert not any(n.startswith("radar_lidar_loc.tracking") for n in names), (rel, names)
+
+
+def test_what_the_nodes_run_never_imports_torch():
+    """Inference runs the networks' ONNX twins with OpenCV (nn.onnx_net): tracking/,
+    place_recognition/, mapping/ and ros/ import no torch anywhere (torch alone is ~244 MB resident;
+    docs/performance.md), nor do the inference modules of nn/."""
+    inference_nn = ("nn/onnx_net.py", "nn/onnx_metadata.py", "nn/specs.py")
+    bad = {rel: sorted(n for n in names if n.split(".")[0] == "torch")
+           for rel, names in _imports().items()
+           if _package(rel) in ("tracking", "place_recognition", "mapping", "ros") or rel in inference_nn}
+    assert not {k: v for k, v in bad.items() if v}, bad

@@ -157,11 +157,13 @@ def test_inference_distances_equal_the_trained_ones():
         e_r = net(torch.from_numpy(radar)[None, None])
         e_m = net(torch.from_numpy(other)[None, None])
     phi, g = 0.02, np.array([0.15, -0.2])
-    trained = candidate_distances(e_r, e_m, torch.tensor([phi]), torch.from_numpy(g[None].astype(np.float32)), cfg)[0].numpy()
-    inferred = map_distances(radar_side(e_r[0].numpy(), phi, g, cfg), MapSide.of(e_m[0].numpy()), cfg)
-    assert inferred.shape == trained.shape
-    assert np.abs(inferred - trained).max() < 0.02 * float(np.ptp(trained))
-    assert np.unravel_index(np.argmin(inferred), inferred.shape) == np.unravel_index(np.argmin(trained), trained.shape)
+    for c in (4, 3, 1):  # the network's 4 channels; odd counts (the handcrafted matcher has 1)
+        trained = candidate_distances(e_r[:, :c], e_m[:, :c], torch.tensor([phi]),
+                                      torch.from_numpy(g[None].astype(np.float32)), cfg)[0].numpy()
+        inferred = map_distances(radar_side(e_r[0, :c].numpy(), phi, g, cfg), MapSide.of(e_m[0, :c].numpy()), cfg)
+        assert inferred.shape == trained.shape
+        assert np.abs(inferred - trained).max() < 0.02 * float(np.ptp(trained)), c
+        assert np.unravel_index(np.argmin(inferred), inferred.shape) == np.unravel_index(np.argmin(trained), trained.shape)
 
 
 def test_fast_motion_compensated_bev_matches_full_compensation():

@@ -159,19 +159,22 @@ def disc_mask(g_frac: np.ndarray, cfg: MatcherConfig) -> np.ndarray:
 
 
 def channels_last(e: np.ndarray) -> np.ndarray:
-    """(C, H, W) float32 -> (H, W, C') contiguous, C' = C padded with a zero channel to even."""
-    c_, h, w = e.shape
-    out = np.empty((h, w, c_ + c_ % 2), np.float32)
-    out[..., :c_] = np.moveaxis(e, 0, -1)
+    """(C, H, W) float32 -> (H, W, C) contiguous float32 (OpenCV's layout; (H, W) for C = 1)."""
+    return np.ascontiguousarray(np.moveaxis(e, 0, -1) if e.shape[0] > 1 else e[0], dtype=np.float32)
+
+
+def _planes(hwc: np.ndarray) -> list[np.ndarray]:
+    """(N, N, C) or (N, N) float32 -> the planes the search transforms: complex64 (N, N) planes
+    for the channel pairs (2p the real, 2p + 1 the imaginary part) and, for an odd C, the last
+    channel as a real float32 plane."""
+    if hwc.ndim == 2:
+        return [np.ascontiguousarray(hwc)]
+    c_ = hwc.shape[-1]
+    pairs = np.ascontiguousarray(hwc[..., : c_ - c_ % 2]).view(np.complex64)
+    out = list(np.ascontiguousarray(pairs.transpose(2, 0, 1)))
     if c_ % 2:
-        out[..., -1] = 0.0
+        out.append(np.ascontiguousarray(hwc[..., -1]))
     return out
-
-
-def _complex_pairs(hwc: np.ndarray) -> np.ndarray:
-    """(N, N, C') float32, C' even, the last axis contiguous -> (C' / 2, N, N) complex64: channel
-    2p the real, 2p + 1 the imaginary part of plane p."""
-    return np.ascontiguousarray(hwc.view(np.complex64).transpose(2, 0, 1))
 
 
 def _dft(plane: np.ndarray) -> np.ndarray:
@@ -190,7 +193,7 @@ class RadarSide:
     up to 15 places at the same placement; `EmbeddedScan` keeps it).
 
     Channels travel in pairs: channel 2p is the real and 2p + 1 the imaginary part of one complex
-    plane (a zero channel pads an odd count). For real x0, x1, m0, m1 the real part of the inverse
+    plane (an odd count's last channel is a real plane). For real x0, x1, m0, m1 the real part of the inverse
     DFT of conj(DFT(x0 + i x1) * conj(DFT(m0 + i m1))), read at shift s, is corr(x0, m0)(s) +
     corr(x1, m1)(s): the sum over channels the distance needs, with one complex DFT per pair where
     one real DFT per channel would cost about as much each.
@@ -215,14 +218,14 @@ def radar_side(e_radar: np.ndarray, phi: float, g_frac: np.ndarray, cfg: Matcher
     # needs no second pass; it differs from training's grid_sample path only at the rim.
     hwc = channels_last(e_radar * _radar_disc(h, w, cfg.disc_radius_px))
     angles = phi + cfg.thetas_rad
-    spectrum = np.empty((len(angles), hwc.shape[-1] // 2, n, n), np.complex64)
+    spectrum = np.empty((len(angles), (c_ + 1) // 2, n, n), np.complex64)
     energy = np.empty(len(angles))
     for j, m in enumerate(_warp_matrices(angles, g_frac, h, w, cfg)):
         warped = cv2.warpAffine(hwc, m, (n, n), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                borderMode=cv2.BORDER_CONSTANT, borderValue=0).reshape(n, n, -1)
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=0).reshape((n, n) + hwc.shape[2:])
         flat = warped.reshape(-1)
         energy[j] = float(np.dot(flat, flat))
-        for p, plane in enumerate(_complex_pairs(warped)):
+        for p, plane in enumerate(_planes(warped)):
             spectrum[j, p] = _dft(plane)
     mask = disc_mask(g_frac, cfg)
     return RadarSide(spectrum, energy, _dft(mask), max(float(mask.sum()), 1.0))
@@ -230,8 +233,9 @@ def radar_side(e_radar: np.ndarray, phi: float, g_frac: np.ndarray, cfg: Matcher
 
 @dataclass
 class MapSide:
-    """A map embedding prepared for the search, once per window: hwc (W, W, C') float32 channels
-    last (`channels_last`), sq (W, W) float32 the sum of squares over channels. `crop` gives the
+    """A map embedding prepared for the search, once per window: hwc (W, W, C) float32 channels
+    last (`channels_last`; (W, W) for one channel), sq (W, W) float32 the sum of squares over
+    channels. `crop` gives the
     N x N part a match reads (views, no copies)."""
 
     hwc: np.ndarray
@@ -287,7 +291,7 @@ def map_distances(side: RadarSide, crop: MapSide, cfg: MatcherConfig) -> np.ndar
     q = np.empty(side.spectrum.shape[:1] + side.spectrum.shape[2:], np.complex64)
     q[:] = side.mask_spectrum * np.conj(_dft(np.ascontiguousarray(crop.sq)))
     term = np.empty_like(q)
-    for p, plane in enumerate(_complex_pairs(crop.hwc)):
+    for p, plane in enumerate(_planes(crop.hwc)):
         np.multiply(side.spectrum[:, p], np.conj(_dft(plane)) * np.float32(-2.0), out=term)
         q += term
     return (side.energy[:, None, None] + (a @ _hermitian_fold(q) @ b).real) / side.area
