@@ -5,10 +5,10 @@ metadata written by `nn.onnx_metadata`; running the twin needs no torch.
 
 from __future__ import annotations
 
-import io
 import json
 import warnings
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -21,17 +21,16 @@ from radar_lidar_loc.nn.weights import load_weights, weights_hash
 OPSET = 17
 
 
-def export_unet(unet, example: torch.Tensor, path: str | Path, info: dict) -> Path:
+def export_unet(unet, example: torch.Tensor, path: str | Path, info: dict[str, Any]) -> Path:
     """Write `unet` (a `UNet`; folded here) as ONNX to `path` with `info` (JSON) under `META_KEY`."""
     folded = unet.folded().eval()
-    buf = io.BytesIO()
-    with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
-        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
-        torch.onnx.export(folded, (example,), buf, dynamo=False, opset_version=OPSET,
-                          input_names=["image"], output_names=["embedding"],
-                          dynamic_axes={"image": {0: "n", 2: "h", 3: "w"}, "embedding": {0: "n", 2: "h", 3: "w"}})
-    model = with_metadata(buf.getvalue(), META_KEY, json.dumps(info, sort_keys=True))
     with atomic_path(path) as tmp:
+        with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
+            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
+            torch.onnx.export(folded, (example,), str(tmp), dynamo=False, opset_version=OPSET,
+                              input_names=["image"], output_names=["embedding"],
+                              dynamic_axes={"image": {0: "n", 2: "h", 3: "w"}, "embedding": {0: "n", 2: "h", 3: "w"}})
+        model = with_metadata(Path(tmp).read_bytes(), META_KEY, json.dumps(info, sort_keys=True))
         Path(tmp).write_bytes(model)
     return Path(path)
 
@@ -40,24 +39,22 @@ def export_weights(weights: str | Path, out: str | Path | None = None) -> Path:
     """The ONNX twin of a tracking or place-recognition weights file (default: beside it)."""
     weights = Path(weights)
     _, meta = load_weights(weights)
-    info = {"source_sha256_16": weights_hash(weights), "source_name": weights.name, "meta": meta}
+    info: dict[str, Any] = {"source_sha256_16": weights_hash(weights), "source_name": weights.name, "meta": meta}
     if meta.get("architecture") == "PlaceRecognitionNet":
         from radar_lidar_loc.nn.place_recognition_net import PlaceRecognitionNet
         from radar_lidar_loc.nn.weights import load_into
 
-        net = PlaceRecognitionNet.from_meta(meta)
-        load_into(net, weights)
-        cfg = net.config
+        pr_net = PlaceRecognitionNet.from_meta(meta)
+        load_into(pr_net, weights)
+        cfg = pr_net.config
         info["kind"] = "place_recognition"
-        example = torch.zeros(1, 1, cfg.rings, cfg.sectors)
-    elif "spec" in meta:
+        return export_unet(pr_net.unet, torch.zeros(1, 1, cfg.rings, cfg.sectors), out or onnx_twin(weights), info)
+    if "spec" in meta:
         from radar_lidar_loc.nn.tracking_net import load_tracking_net
 
-        net, _ = load_tracking_net(weights)
+        tracking_net, _ = load_tracking_net(weights)
         info["kind"] = "tracking"
-        info["temperature"] = float(net.temperature.detach())
-        example = torch.zeros(1, 1, 256, 256)
-    else:
-        raise BadWeightsError(f"weights file {weights} is neither a tracking nor a place-recognition network "
-                              "(its meta has no 'spec' or 'architecture'): pass a file `rll train` wrote")
-    return export_unet(net.unet, example, out or onnx_twin(weights), info)
+        info["temperature"] = float(tracking_net.temperature.detach())
+        return export_unet(tracking_net.unet, torch.zeros(1, 1, 256, 256), out or onnx_twin(weights), info)
+    raise BadWeightsError(f"weights file {weights} is neither a tracking nor a place-recognition network "
+                          "(its meta has no 'spec' or 'architecture'): pass a file `rll train` wrote")

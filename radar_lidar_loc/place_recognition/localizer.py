@@ -167,8 +167,12 @@ class EmbeddingModel:
         std = x.std(axis=(-2, -1), ddof=1, keepdims=True)
         return ((x - mean) / (std + 1e-6)).astype(np.float32)[:, None]
 
-    def describe(self, images: np.ndarray, batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
-        """(N, rings, sectors) -> (embeddings (N, rings, sectors) float32, descriptors (N, D) float32)."""
+    def describe(self, images: np.ndarray, batch: int = 8) -> tuple[np.ndarray, np.ndarray]:
+        """(N, rings, sectors) -> (embeddings (N, rings, sectors) float32, descriptors (N, D) float32).
+
+        `batch` images per network pass: OpenCV keeps a pass's activations with the network, so
+        the batch sets the process's resident memory (+82 MB at 8, ~+350 MB at 64, for the same
+        5.2 ms per image on one thread; docs/performance.md)."""
         images = np.asarray(images, dtype=np.float32)
         if images.ndim == 2:
             images = images[None]

@@ -287,14 +287,17 @@ def map_distances(side: RadarSide, crop: MapSide, cfg: MatcherConfig) -> np.ndar
     k - K), i.e. s = (-(i - K), -(k - K)) * res. The correlations are transformed back only at the
     S x S shifts searched (`shift_window_dft`)."""
     a, b = shift_window_dft(cfg.fft_px, cfg.search_px)
-    # D = energy + corr(disc, sum_c e_m,c^2) - 2 sum_c corr(e_r,c, e_m,c): one spectrum per rotation.
+    # D = energy + corr(disc, sum_c e_m,c^2) - 2 sum_c corr(e_r,c, e_m,c): the disc term is the
+    # same for every rotation (transformed back once), the cross term one spectrum per rotation.
+    disc_term = (a @ _hermitian_fold(side.mask_spectrum * np.conj(_dft(np.ascontiguousarray(crop.sq)))) @ b).real
     q = np.empty(side.spectrum.shape[:1] + side.spectrum.shape[2:], np.complex64)
-    q[:] = side.mask_spectrum * np.conj(_dft(np.ascontiguousarray(crop.sq)))
     term = np.empty_like(q)
     for p, plane in enumerate(_planes(crop.hwc)):
-        np.multiply(side.spectrum[:, p], np.conj(_dft(plane)) * np.float32(-2.0), out=term)
-        q += term
-    return (side.energy[:, None, None] + (a @ _hermitian_fold(q) @ b).real) / side.area
+        np.multiply(side.spectrum[:, p], np.conj(_dft(plane)) * np.float32(-2.0), out=term if p else q)
+        if p:
+            q += term
+    cross_term = (a @ _hermitian_fold(q) @ b).real
+    return (side.energy[:, None, None] + disc_term[None].astype(np.float64) + cross_term) / side.area
 
 
 def candidate_offsets(phi: float, cfg: MatcherConfig) -> np.ndarray:
