@@ -65,6 +65,11 @@ def test_fine_tuning_starts_from_init_and_records_the_parent(tmp_path, sample_ca
     rel = max(float((new[k].float() - old[k].float()).norm() / (old[k].float().norm() + 1e-12))
               for k in old if old[k].is_floating_point() and "running" not in k)
     assert 0 < rel < 0.05, rel
+    # Its ONNX twin, what inference runs, came with it: the fine-tuned weights, not the parent's.
+    from radar_lidar_loc.nn.onnx_net import OnnxNet
+
+    twin = OnnxNet(out, "place_recognition")
+    assert twin.path == out.with_suffix(".onnx") and twin.source_hash == record["weights_sha256_16"]
 
 
 def test_base_channels_sets_the_new_network_width(tmp_path, sample_cache):

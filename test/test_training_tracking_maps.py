@@ -61,7 +61,9 @@ def test_fine_tuning_records_its_parent(tmp_path):
     import yaml
 
     from radar_lidar_loc.cli import main
-    from radar_lidar_loc.nn.tracking_net import DEFAULT_TRACKING_WEIGHTS, load_tracking_net, training_doppler_beta
+    from radar_lidar_loc.nn.onnx_net import OnnxNet
+    from radar_lidar_loc.nn.specs import DEFAULT_TRACKING_WEIGHTS, training_doppler_beta
+    from radar_lidar_loc.nn.tracking_net import load_tracking_net
     from radar_lidar_loc.nn.weights import load_weights
 
     cfg = tmp_path / "cfg.yaml"
@@ -74,3 +76,6 @@ def test_fine_tuning_records_its_parent(tmp_path):
     assert record["init_record"] == yaml.safe_load(load_weights(DEFAULT_TRACKING_WEIGHTS)[1]["record"])
     assert training_doppler_beta(meta) == 0.049 and len(record["validation"]) == 2
     assert (tmp_path / "t.yaml").is_file() and (tmp_path / "t_loss.png").is_file()
+    # Its ONNX twin, what inference runs, came with it and names it.
+    twin = OnnxNet(out, "tracking")
+    assert twin.path == tmp_path / "t.onnx" and twin.meta["record"] == meta["record"]

@@ -189,6 +189,12 @@ def run_player(args: argparse.Namespace) -> int:
         return 0
     except (KeyboardInterrupt, ExternalShutdownException):
         return 130
+    except Exception:
+        # SIGINT shuts rclpy's context down from its signal handler; a message being published at
+        # that moment fails with an invalid-context error instead of a KeyboardInterrupt.
+        if not rclpy.ok():
+            return 130
+        raise
     finally:
         if player is not None:
             player.close()
