@@ -30,6 +30,7 @@ from __future__ import annotations
 import functools
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import cv2
@@ -113,35 +114,33 @@ def canvas_coords(n: int, res: float) -> tuple[np.ndarray, np.ndarray]:
     return np.broadcast_to(c[:, None], (n, n)), np.broadcast_to(c[None, :], (n, n))
 
 
-def _warp_matrices(angles: np.ndarray, g_frac: np.ndarray, h: int, w: int, cfg: MatcherConfig) -> list[np.ndarray]:
-    """The inverse affine maps (2 x 3, canvas pixel (column, row) -> source pixel) of `warp_radar`,
-    one per angle: out(v) = e_radar(R(angle)^-1 (v - g_frac)) in the BEV convention."""
+def _warped(hwc: np.ndarray, angles: np.ndarray, g_frac: np.ndarray, cfg: MatcherConfig) -> Iterator[np.ndarray]:
+    """A channels-last radar embedding hwc ((H, W) or (H, W, C), C <= 4) placed into the N x N
+    correlation canvas, one image per angle (rad), same layout: out(v) = e(R(angle)^-1 (v - g_frac))
+    in the BEV convention (g_frac (2,) m), bilinear, zeros outside (OpenCV's inverse affine map
+    from canvas pixel (column, row) to source pixel)."""
+    h, w = hwc.shape[:2]
     n, res = cfg.fft_px, cfg.resolution_m
     c0n, c0h, c0w = (n - 1) / 2.0, (h - 1) / 2.0, (w - 1) / 2.0
     gx, gy = float(g_frac[0]) / res, float(g_frac[1]) / res
-    out = []
     for a in angles:
         ca, sa = math.cos(a), math.sin(a)
-        out.append(np.array([[ca, -sa, c0w + sa * (c0n - gx) - ca * (c0n - gy)],
-                             [sa, ca, c0h - ca * (c0n - gx) - sa * (c0n - gy)]]))
-    return out
+        m = np.array([[ca, -sa, c0w + sa * (c0n - gx) - ca * (c0n - gy)],
+                      [sa, ca, c0h - ca * (c0n - gx) - sa * (c0n - gy)]])
+        out = cv2.warpAffine(hwc, m, (n, n), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                             borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        yield out.reshape((n, n) + hwc.shape[2:])
 
 
 def warp_radar(e_radar: np.ndarray, angles: np.ndarray, g_frac: np.ndarray, cfg: MatcherConfig) -> np.ndarray:
-    """Place a radar embedding into the correlation canvas rotated and sub-pixel shifted (OpenCV).
+    """Place a radar embedding into the correlation canvas rotated and sub-pixel shifted (`_warped`).
 
     e_radar (C, H, W) float32 (C <= 4) in the radar frame; angles (R,) rad (phi + theta); g_frac
     (2,) m -> (R, C, N, N): out(v) = e_radar(R(angle)^-1 (v - g_frac)), bilinear, zeros outside.
     """
-    c_, h, w = e_radar.shape
     n = cfg.fft_px
-    hwc = np.ascontiguousarray(np.moveaxis(e_radar, 0, -1))
-    out = np.empty((len(angles), c_, n, n), np.float32)
-    for j, m in enumerate(_warp_matrices(angles, g_frac, h, w, cfg)):
-        wimg = cv2.warpAffine(hwc, m, (n, n), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        out[j] = wimg.reshape(n, n, c_).transpose(2, 0, 1)
-    return out
+    return np.stack([w.reshape(n, n, -1).transpose(2, 0, 1)
+                     for w in _warped(channels_last(e_radar), angles, g_frac, cfg)])
 
 
 @functools.lru_cache(maxsize=4)
@@ -220,9 +219,7 @@ def radar_side(e_radar: np.ndarray, phi: float, g_frac: np.ndarray, cfg: Matcher
     angles = phi + cfg.thetas_rad
     spectrum = np.empty((len(angles), (c_ + 1) // 2, n, n), np.complex64)
     energy = np.empty(len(angles))
-    for j, m in enumerate(_warp_matrices(angles, g_frac, h, w, cfg)):
-        warped = cv2.warpAffine(hwc, m, (n, n), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                borderMode=cv2.BORDER_CONSTANT, borderValue=0).reshape((n, n) + hwc.shape[2:])
+    for j, warped in enumerate(_warped(hwc, angles, g_frac, cfg)):
         flat = warped.reshape(-1)
         energy[j] = float(np.dot(flat, flat))
         for p, plane in enumerate(_planes(warped)):
