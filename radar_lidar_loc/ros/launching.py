@@ -50,7 +50,8 @@ def use_large_message_profile() -> None:
 
 
 def ros_environment(domain_id: int | None = None) -> dict[str, str]:
-    """Environment for node processes: loopback discovery, a domain id, the DDS profile, one torch thread."""
+    """Environment for node processes: loopback discovery, a domain id, the DDS profile, one thread
+    for the networks and the search (`RLL_TORCH_THREADS`, read by `nn.weights.set_threads`)."""
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     # An explicit id wins, then the caller's own ROS_DOMAIN_ID (the Makefile and CI set one per run),
@@ -60,10 +61,10 @@ def ros_environment(domain_id: int | None = None) -> dict[str, str]:
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(profile_path()))
     env["PYTHONUNBUFFERED"] = "1"
-    # One torch thread per node, whatever the caller uses for itself (`make` exports 2 for offline
-    # work): several nodes share the cores, and with two threads each their OpenMP workers spin
-    # against each other. Measured in the demo on 2 cores: the global localizer's verification took
-    # 3.3-4.9 s with 2 threads and 0.8 s with 1.
+    # One thread per node (OpenCV's since the networks run without torch), whatever the caller uses
+    # for itself (`make` exports 2 for offline work): several nodes share the cores, and with two
+    # threads each their workers spin against each other. Measured in the demo on 2 cores with
+    # torch: the global localizer's verification took 3.3-4.9 s with 2 threads and 0.8 s with 1.
     env["RLL_TORCH_THREADS"] = "1"
     return env
 
