@@ -126,15 +126,16 @@ def test_bad_inputs_are_rejected(world):
 
 
 def test_inference_warp_equals_training_warp():
-    from radar_lidar_loc.tracking.matcher import warp_radar as inference_warp
+    from radar_lidar_loc.tracking.matcher import _warped, channels_last
     from radar_lidar_loc.training.candidate_scoring import warp_radar
 
     cfg = MatcherConfig()
     e = torch.rand(1, 4, 256, 256, generator=torch.Generator().manual_seed(1))
     angles = torch.tensor([[0.3, -0.05]])
     g = torch.tensor([[0.2, -0.1]])
-    ref = warp_radar(e, angles, g, cfg)[0].numpy()
-    fast = inference_warp(e[0].numpy(), angles[0].numpy(), g[0].numpy(), cfg)
+    ref = warp_radar(e, angles, g, cfg)[0].numpy()  # (R, C, N, N)
+    fast = np.stack([w.transpose(2, 0, 1) for w in _warped(channels_last(e[0].numpy()), angles[0].numpy(),
+                                                             g[0].numpy(), cfg)])
     inner = (slice(None), slice(None), slice(20, 236), slice(20, 236))
     assert np.allclose(ref[inner], fast[inner], atol=0.03)
     assert np.abs(ref[inner] - fast[inner]).mean() < 0.005

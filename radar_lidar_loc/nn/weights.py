@@ -22,10 +22,9 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
 def set_threads(n: int | None = None) -> None:
     """The CPU settings for running the networks and the matcher: threads limited (default: env
-    RLL_TORCH_THREADS or 1; the target has 2 cores): OpenCV's (the matcher's warps and DFTs) and,
-    in a process that imported torch (training), torch's; ONNX Runtime's sessions read the same
-    variable (`nn.onnx_net.inference_threads`). Freed buffers are kept in the heap
-    (`heap.keep_freed_memory`)."""
+    RLL_TORCH_THREADS or 1; the target has 2 cores): OpenCV's (the networks' ONNX twins under its
+    DNN module, the matcher's warps and DFTs) and, in a process that imported torch (training),
+    torch's. Freed buffers are kept in the heap (`heap.keep_freed_memory`)."""
     import sys
 
     import cv2

@@ -132,17 +132,6 @@ def _warped(hwc: np.ndarray, angles: np.ndarray, g_frac: np.ndarray, cfg: Matche
         yield out.reshape((n, n) + hwc.shape[2:])
 
 
-def warp_radar(e_radar: np.ndarray, angles: np.ndarray, g_frac: np.ndarray, cfg: MatcherConfig) -> np.ndarray:
-    """Place a radar embedding into the correlation canvas rotated and sub-pixel shifted (`_warped`).
-
-    e_radar (C, H, W) float32 (C <= 4) in the radar frame; angles (R,) rad (phi + theta); g_frac
-    (2,) m -> (R, C, N, N): out(v) = e_radar(R(angle)^-1 (v - g_frac)), bilinear, zeros outside.
-    """
-    n = cfg.fft_px
-    return np.stack([w.reshape(n, n, -1).transpose(2, 0, 1)
-                     for w in _warped(channels_last(e_radar), angles, g_frac, cfg)])
-
-
 @functools.lru_cache(maxsize=4)
 def _radar_disc(h: int, w: int, radius_px: int) -> np.ndarray:
     """(H, W) float32 disc of `radius_px` around the image centre (the scored radar area)."""
@@ -242,6 +231,11 @@ class MapSide:
     def of(e_map: np.ndarray) -> MapSide:
         """From a (C, W, W) float32 embedding."""
         return MapSide(channels_last(e_map), np.einsum("cij,cij->ij", e_map, e_map))
+
+    @property
+    def size(self) -> int:
+        """The window's width (pixels)."""
+        return self.sq.shape[-1]
 
     def crop(self, r0: int, c0: int, n: int) -> MapSide:
         return MapSide(self.hwc[r0:r0 + n, c0:c0 + n], self.sq[r0:r0 + n, c0:c0 + n])
@@ -471,19 +465,18 @@ class Matcher:
         self.embedder = embedder
         self.cfg = cfg or MatcherConfig()
         self.anchor: Pose2 | None = None
-        self._e_map: np.ndarray | None = None
-        self._map_side: MapSide | None = None
+        self._map_side: MapSide | None = None  # the embedded window, prepared for the search
         self.windows_embedded = 0
 
     def has_map(self) -> bool:
-        return self._e_map is not None
+        return self._map_side is not None
 
     def reach_m(self) -> float:
         """How far (m, per axis) a prediction may lie from the anchor: the window's margin around
         the correlation canvas (less a pixel for rounding), at most `reanchor_distance_m`."""
-        if self._e_map is None:
+        if self._map_side is None:
             return 0.0
-        margin_px = (self._e_map.shape[-1] - self.cfg.fft_px) // 2 - 1
+        margin_px = (self._map_side.size - self.cfg.fft_px) // 2 - 1
         return min(self.cfg.reanchor_distance_m, margin_px * self.cfg.resolution_m)
 
     def needs_map(self, predicted: Pose2) -> bool:
@@ -512,13 +505,11 @@ class Matcher:
 
     def set_embedded_map(self, embedding: np.ndarray, anchor: Pose2) -> None:
         """Use an already embedded window (`embed_window`'s output) centred at `anchor`."""
-        self._e_map = embedding
         self._map_side = MapSide.of(embedding)
         self.anchor = anchor
         self.windows_embedded += 1
 
     def clear_map(self) -> None:
-        self._e_map = None
         self._map_side = None
         self.anchor = None
 
@@ -535,11 +526,11 @@ class Matcher:
         map frame)."""
         t0 = time.perf_counter()
         cfg = self.cfg
-        if self._map_side is None or self._e_map is None or self.anchor is None:
+        if self._map_side is None or self.anchor is None:
             raise BadInputError("matcher has no map window: call set_map first")
         scan = radar if isinstance(radar, EmbeddedScan) else self.embed_scan(radar)
         g = self.anchor.inverse() @ predicted
-        res, n, a = cfg.resolution_m, cfg.fft_px, self._e_map.shape[-1]
+        res, n, a = cfg.resolution_m, cfg.fft_px, self._map_side.size
         i_r, i_c = int(round(-g.x / res)), int(round(-g.y / res))
         m0r, m0c = (a - n) // 2 + i_r, (a - n) // 2 + i_c
         if not (0 <= m0r <= a - n and 0 <= m0c <= a - n):

@@ -11,9 +11,9 @@ disc's rim (test/test_matcher.py holds the two to the same distances).
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -85,25 +85,22 @@ def disc_mask(g_frac: torch.Tensor, cfg: MatcherConfig) -> torch.Tensor:
 def _shift_window_dft(n: int, search_px: int, device: str) -> tuple[torch.Tensor, torch.Tensor]:
     """The inverse real 2-D DFT of an (n, n // 2 + 1) half spectrum X of a real correlation,
     evaluated at the search's shifts only, for the conjugate spectrum: irfft2(conj(X))[u, v] =
-    Re(A @ X @ B)[u, v] for u, v in -search_px..search_px (mod n). A (S, n) sums the rows, B
-    (n // 2 + 1, S) the half columns, each counted twice but the first and the Nyquist one
-    (irfft2's Hermitian extension), both with irfft2's 1 / n.
+    Re(A @ X @ B)[u, v] for u, v in -search_px..search_px (mod n). The inference matrices
+    (`tracking.matcher.shift_window_dft`), B's half columns counted twice but the first and the
+    Nyquist one (irfft2's Hermitian extension: a real signal's spectrum is its own fold).
 
     Built outside inference mode: cached, the matrices serve inference and training alike, and an
     inference tensor cannot enter a graph autograd records (training validates, in inference
     mode, before its first step)."""
+    from radar_lidar_loc.tracking.matcher import shift_window_dft
+
+    a, b = shift_window_dft(n, search_px)
+    weight = np.full((n // 2 + 1, 1), 2.0, np.float32)
+    weight[0] = 1.0
+    if n % 2 == 0:
+        weight[-1] = 1.0
     with torch.inference_mode(False):
-        shifts = (torch.arange(-search_px, search_px + 1, dtype=torch.float64) % n)
-        k1 = torch.arange(n, dtype=torch.float64)
-        a = torch.exp(-2j * math.pi * shifts[:, None] * k1[None, :] / n) / n
-        nf = n // 2 + 1
-        weight = torch.full((nf,), 2.0, dtype=torch.float64)
-        weight[0] = 1.0
-        if n % 2 == 0:
-            weight[-1] = 1.0
-        k2 = torch.arange(nf, dtype=torch.float64)
-        b = weight[:, None] * torch.exp(-2j * math.pi * k2[:, None] * shifts[None, :] / n) / n
-        return a.to(torch.complex64).to(device), b.to(torch.complex64).to(device)
+        return torch.from_numpy(a).to(device), torch.from_numpy(weight * b).to(device)
 
 
 def candidate_distances(e_radar: torch.Tensor, e_map: torch.Tensor, phi: torch.Tensor, g_frac: torch.Tensor,
