@@ -171,8 +171,8 @@ class EmbeddingModel:
         """(N, rings, sectors) -> (embeddings (N, rings, sectors) float32, descriptors (N, D) float32).
 
         `batch` images per network pass: OpenCV keeps a pass's activations with the network, so
-        the batch sets the process's resident memory (+82 MB at 8, ~+350 MB at 64, for the same
-        5.2 ms per image on one thread; docs/performance.md)."""
+        the batch sets the process's resident memory (+82 MB at 8, +247 MB at 64, 3.5 and 4.5 ms
+        per image on one thread: docs/performance.md)."""
         images = np.asarray(images, dtype=np.float32)
         if images.ndim == 2:
             images = images[None]
