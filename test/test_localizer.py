@@ -400,19 +400,23 @@ def test_a_match_flat_along_a_street_informs_only_across_it():
 
 
 def test_prepare_next_fetches_the_next_window_between_scans(world):
-    """With `prepare_next` after every scan, `process` never fetches a window after the first one:
-    each new window was embedded between scans, and the track is as good."""
+    """With `prepare_next` after the initial pose, after a new map source and after every scan,
+    `process` never fetches a window: each was embedded between scans, and the track is as good."""
     rng = np.random.default_rng(3)
     truth = drive(30, Pose2(200.0, 300.0, 0.0))  # 2 m a scan: a new window every ~8 scans
     odom = noisy_odometry(truth, rng)
     loc = make_localizer(world)
     loc.set_initial_pose(truth[0], np.diag([0.04, 0.04, 1e-4]))
+    assert loc.prepare_next() and not loc.prepare_next()  # the first window; then nothing to do
     m = loc.scan_matcher.matcher
     in_process = prepared = 0
     for i, (t, o) in enumerate(zip(truth, odom, strict=True)):
+        if i == 12:
+            loc.set_map_source(loc.map_store)  # as a new /map/local: the embedded window is dropped
+            assert m.anchor is None and loc.prepare_next()
         before = m.windows_embedded
         res = loc.process(RadarFrame(i * 250_000_000, radar_scan(world, t @ E, i * 250_000, rng), None, o))
-        in_process += (m.windows_embedded - before) if i > 0 else 0
+        in_process += m.windows_embedded - before
         prepared += int(loc.prepare_next())
         assert res.pose.distance(t) < 0.4
     assert in_process == 0 and prepared >= 3

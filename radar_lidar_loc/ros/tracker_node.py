@@ -270,6 +270,7 @@ class TrackerNode:
         self.node.get_logger().info(f"initial pose set from /initialpose: x {pose.x:.2f} y {pose.y:.2f} "
                                     f"yaw {math.degrees(pose.yaw):.1f} deg")
         self._request_map(pose, None)
+        self._prepare_window()  # the first scan then matches at once (when the map is here already)
 
     def _on_global(self, msg: PoseWithCovarianceStamped) -> None:
         try:
@@ -303,6 +304,7 @@ class TrackerNode:
             return
         self.diag.count("maps_received")
         self.localizer.set_map_source(grid)
+        self._prepare_window()  # re-embedded now, not in the next scan's latency
         self.diag.set("map_window", f"x [{grid.origin_x:.0f}, {grid.origin_x + grid.image.shape[1] * grid.resolution_m:.0f}]"
                                     f" y [{grid.origin_y:.0f}, {grid.origin_y + grid.image.shape[0] * grid.resolution_m:.0f}]"
                                     f" at {grid.resolution_m:g} m")
@@ -375,8 +377,13 @@ class TrackerNode:
         if self._tf is not None and odom is not None:
             self._publish_tf(res.pose @ odom.inverse(), stamp_msg)
         self._report(res)
+        self._prepare_window()  # the next scan's map window, now that this pose is out
+
+    def _prepare_window(self) -> None:
+        """Embed the next scan's map window now, between scans (`Localizer.prepare_next`): after a
+        published pose, an initial pose, or a new `/map/local` (which drops the embedded window)."""
         try:
-            self.localizer.prepare_next()  # the next scan's map window, now that this pose is out
+            self.localizer.prepare_next()
         except RllError as exc:
             self.log.warn(re.sub(r"[-0-9.]+", "#", str(exc)), f"preparing the next map window failed: {exc}")
 

@@ -406,14 +406,16 @@ class Localizer:
                            health.loss_reason, health.baseline, map_missing, "" if relocalized else prior)
 
     def prepare_next(self) -> bool:
-        """Between scans (after a result is published): fetch and embed now the map window that the
-        next scan's match needs, when the current window will not reach the pose the track reaches
-        in one more scan interval at its velocity, so that `process` does not on the next scan (a
-        new window is ~45 ms of the p95 scan; docs/performance.md). True when it prepared one.
-        Optional: without it `process` fetches the window when the prediction needs it; the
-        tracker node and `rll eval tracking` call it after every scan."""
+        """Between scans (after a result is published, an initial pose is set or a new map source
+        arrives): fetch and embed now the map window that the next scan's match needs, when the
+        current window (if any) will not reach the pose the track reaches in one more scan interval
+        at its velocity (the current pose before a second scan), so that `process` does not on the
+        next scan (a new window is ~45 ms of the p95 scan; docs/performance.md). True when it
+        prepared one. Optional: without it `process` fetches the window when the prediction needs
+        it; the tracker node and `rll eval tracking` call it after every scan, the node also on
+        `/initialpose` and on every `/map/local`."""
         sm = self.scan_matcher
-        if sm is None or not self.ekf.initialized or self.health.lost or self._last_dt_s <= 0:
+        if sm is None or not self.ekf.initialized or self.health.lost or self.map_store is None:
             return False
         v, dt = self._velocity, self._last_dt_s
 
