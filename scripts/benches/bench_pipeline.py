@@ -5,8 +5,12 @@ runs the same measurement on an earlier implementation (scripts/bench.py).
 Per scan: `Localizer.process` over the first 200 scans of the bench drive (`drive_data`), from
 the true first pose, once with the drive's wheel odometry and once without (radar odometry);
 `prepare_next` (the next scan's map window, between scans, where the implementation has it) is
-timed apart. Verification: 12 scans spread over the drive, the place-recognition answer (top 15
-places) checked by the tracker's verifier.
+timed apart. The scans are read from the session bag one at a time as they are processed and
+dropped after, as the tracker node receives and frees each message: holding all 200 decoded
+scans (6 MB each) in a list, as this bench did until 2026-12-24, fragments the heap so that the
+matcher's per-scan buffers land on fresh pages (~970 page faults a scan), which cost 9 ms of the
+median and 17 ms of the p95 (docs/performance.md). Verification: 12 scans spread over the drive,
+the place-recognition answer (top 15 places) checked by the tracker's verifier.
 """
 
 from __future__ import annotations
@@ -36,17 +40,21 @@ def register(bench, timeit) -> None:
         set_threads(1)
         query, map_dir = bench_drive()
         session = Session(query)
-        frames = [f for _, f in zip(range(SCANS), session.radar_frames(), strict=False) if f.gt is not None]
         ext = session.info.base_to_radar
         store = MapStore(map_dir)
-        out: dict = {"drive": {"query": str(query), "map": str(map_dir), "scans": len(frames)}}
+        out: dict = {"drive": {"query": str(query), "map": str(map_dir), "scans": 0}}
         for mode in ("with wheel odometry", "without odometry (radar odometry)"):
             loc = Localizer(store, global_localizer=None, base_to_radar=ext)
             loc.warm_up()
-            loc.set_initial_pose(frames[0].gt)
             prepare = getattr(loc, "prepare_next", None)
             ms, prep_ms, err = [], [], []
-            for f in frames:
+            scans = 0
+            for _, f in zip(range(SCANS), session.radar_frames(), strict=False):
+                if f.gt is None:
+                    continue
+                if not scans:
+                    loc.set_initial_pose(f.gt)
+                scans += 1
                 frame = f if mode.startswith("with ") else dataclasses.replace(f, odom=None)
                 t0 = time.perf_counter()
                 res = loc.process(frame)
@@ -56,17 +64,21 @@ def register(bench, timeit) -> None:
                     prep_ms.append((time.perf_counter() - t1) * 1e3)
                 ms.append((t1 - t0) * 1e3)
                 err.append(res.pose.distance(f.gt))
+                del f, frame  # the scan is freed before the next is read, as in the node
             rmse = float(np.sqrt(np.mean(np.square(err))))
             out[f"Localizer.process per scan, {mode}"] = _stats(ms[5:], rmse_m=round(rmse, 3))
             if prep_ms:
                 out[f"prepare_next between scans, {mode}"] = _stats(prep_ms[5:])
+        out["drive"]["scans"] = scans
         loc = None
         cfg = LocalizerConfig()
         verifier = make_verifier(store, cfg, ext)
         gl = GlobalLocalizer(store)
-        step = max(1, len(frames) // QUERIES)
+        step = max(1, scans // QUERIES)
+        with_gt = (f for _, f in zip(range(SCANS), session.radar_frames(), strict=False) if f.gt is not None)
+        queries = [f for k, f in enumerate(with_gt) if k % step == 0][:QUERIES]
         ms, verified, right = [], 0, 0
-        for f in frames[::step][:QUERIES]:
+        for f in queries:
             gp = gl.localize(f.scan, ext)
             t0 = time.perf_counter()
             v = verifier.verify(f.scan, gp)
