@@ -244,32 +244,15 @@ class MapSide:
 @functools.lru_cache(maxsize=4)
 def shift_window_dft(n: int, search_px: int) -> tuple[np.ndarray, np.ndarray]:
     """The real part of the inverse 2-D DFT of the conjugate of an (n, n) spectrum Q, evaluated at
-    the search's shifts only, from Q's Hermitian fold H (`_hermitian_fold`, n x (n // 2 + 1)):
-    Re(idft2(conj(Q)))[u, v] = Re(A @ H @ B)[u, v] for u, v in -search_px..search_px (mod n).
-    A (S, n) holds the DFT's rows at those shifts, B (n // 2 + 1, S) its first half of columns,
-    both with 1 / n; complex64. Q is formed as radar spectrum x conjugate map spectrum."""
+    the search's shifts only: Re(idft2(conj(Q)))[u, v] = Re(A @ Q @ B)[u, v] for u, v in
+    -search_px..search_px (mod n). A (S, n) holds the DFT's rows at those shifts, B (n, S) its
+    columns, both with 1 / n; complex64. Q is formed as radar spectrum x conjugate map spectrum.
+    (Two products with all n columns cost less than folding Q to its n // 2 + 1 Hermitian columns
+    first: 1.3 against 2.2 ms for 9 rotations, one thread, 2026-12-24.)"""
     shifts = np.arange(-search_px, search_px + 1, dtype=np.float64) % n
-    k1 = np.arange(n, dtype=np.float64)
-    a = np.exp(-2j * math.pi * shifts[:, None] * k1[None, :] / n) / n
-    k2 = np.arange(n // 2 + 1, dtype=np.float64)
-    b = np.exp(-2j * math.pi * k2[:, None] * shifts[None, :] / n) / n
-    return a.astype(np.complex64), b.astype(np.complex64)
-
-
-def _hermitian_fold(q: np.ndarray) -> np.ndarray:
-    """(..., n, n) spectra -> (..., n, n // 2 + 1): column k2 plus the conjugate of the mirrored
-    entry Q[-k1, -k2] for 0 < k2 < n / 2. The real part of an inverse DFT sees a spectrum only
-    through this fold (the mirrored term is the conjugate of its own), so the search transforms
-    back half the columns."""
-    n = q.shape[-1]
-    half = n // 2 + 1
-    last = half - 1 if n % 2 == 0 else half  # the Nyquist column (even n) is its own mirror
-    out = q[..., :half].copy()
-    cols = slice(n - 1, n - last, -1)  # -k2 for k2 = 1 .. last - 1
-    for dst, src in ((out[..., :1, 1:last], q[..., :1, cols]), (out[..., 1:, 1:last], q[..., n - 1:0:-1, cols])):
-        dst.real += src.real  # + conj(src), in place on strided views
-        dst.imag -= src.imag
-    return out
+    k = np.arange(n, dtype=np.float64)
+    a = np.exp(-2j * math.pi * shifts[:, None] * k[None, :] / n) / n
+    return a.astype(np.complex64), np.ascontiguousarray(a.T.astype(np.complex64))
 
 
 def map_distances(side: RadarSide, crop: MapSide, cfg: MatcherConfig) -> np.ndarray:
@@ -280,14 +263,14 @@ def map_distances(side: RadarSide, crop: MapSide, cfg: MatcherConfig) -> np.ndar
     a, b = shift_window_dft(cfg.fft_px, cfg.search_px)
     # D = energy + corr(disc, sum_c e_m,c^2) - 2 sum_c corr(e_r,c, e_m,c): the disc term is the
     # same for every rotation (transformed back once), the cross term one spectrum per rotation.
-    disc_term = (a @ _hermitian_fold(side.mask_spectrum * np.conj(_dft(np.ascontiguousarray(crop.sq)))) @ b).real
+    disc_term = (a @ (side.mask_spectrum * np.conj(_dft(np.ascontiguousarray(crop.sq)))) @ b).real
     q = np.empty(side.spectrum.shape[:1] + side.spectrum.shape[2:], np.complex64)
     term = np.empty_like(q)
     for p, plane in enumerate(_planes(crop.hwc)):
         np.multiply(side.spectrum[:, p], np.conj(_dft(plane)) * np.float32(-2.0), out=term if p else q)
         if p:
             q += term
-    cross_term = (a @ _hermitian_fold(q) @ b).real
+    cross_term = (a @ q @ b).real
     return (side.energy[:, None, None] + disc_term[None].astype(np.float64) + cross_term) / side.area
 
 

@@ -86,8 +86,9 @@ def _shift_window_dft(n: int, search_px: int, device: str) -> tuple[torch.Tensor
     """The inverse real 2-D DFT of an (n, n // 2 + 1) half spectrum X of a real correlation,
     evaluated at the search's shifts only, for the conjugate spectrum: irfft2(conj(X))[u, v] =
     Re(A @ X @ B)[u, v] for u, v in -search_px..search_px (mod n). The inference matrices
-    (`tracking.matcher.shift_window_dft`), B's half columns counted twice but the first and the
-    Nyquist one (irfft2's Hermitian extension: a real signal's spectrum is its own fold).
+    (`tracking.matcher.shift_window_dft`), B's first n // 2 + 1 rows only, counted twice but the
+    first and the Nyquist one (irfft2's Hermitian extension: a real signal's spectrum is its own
+    fold).
 
     Built outside inference mode: cached, the matrices serve inference and training alike, and an
     inference tensor cannot enter a graph autograd records (training validates, in inference
@@ -95,6 +96,7 @@ def _shift_window_dft(n: int, search_px: int, device: str) -> tuple[torch.Tensor
     from radar_lidar_loc.tracking.matcher import shift_window_dft
 
     a, b = shift_window_dft(n, search_px)
+    b = b[: n // 2 + 1]
     weight = np.full((n // 2 + 1, 1), 2.0, np.float32)
     weight[0] = 1.0
     if n % 2 == 0:
