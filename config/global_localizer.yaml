@@ -18,6 +18,7 @@ global_localizer:
     tracking.weights: ""                      # tracking-net weights for the check; "" = shipped nn/weights/tracking.pt
     tracking.verification.candidates: 15      # distinct places checked (~0.04 s each); <= localizer.top_k
     tracking.verification.window_px: 320      # map window per checked place (px; 0 = the matcher's anchor_px)
+    tracking.verification.precomputed_px: 384 # windows embedded once per map for the places (px; 0 = off)
                                               # tracking.*: the tracker's localizer.* settings (same verification)
     localizer.top_k: 40                       # candidates from the descriptor search (the verified places come from these)
     localizer.max_descriptor_distance: 0.6    # best match farther than this: not confident

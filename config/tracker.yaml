@@ -38,6 +38,7 @@ tracker:
     localizer.relocalization.every: 2           # while lost: scans between global-localization attempts
     localizer.verification.candidates: 15       # global hypotheses checked with the matcher (one per /global_localization/pose)
     localizer.verification.window_px: 320       # map window per checked place (px; 0 = matcher.anchor_px)
+    localizer.verification.precomputed_px: 384  # windows embedded once per map store for the places (px; 0 = off)
     localizer.verification.ratio: 0.7           # a verified place needs confidence >= 0.5, or this x the running baseline if lower
     localizer.relocalization.confirmations: 2   # while lost: agreeing answers needed for a place outside the dead-reckoning gate
     localizer.relocalization.spacing_m: 4.0     #   taken at least this far apart

@@ -150,6 +150,59 @@ def test_verification_by_the_tracking_matcher(small_map):
         gl.localize(gen.radar_scan(poses[100], day=1), base_to_radar=Pose2(1.0, 0.0, 0.0))
 
 
+def test_precomputed_windows_verify_as_fetched_windows_and_are_cached_in_the_map(small_map, tmp_path):
+    """Verification with the map's precomputed windows gives the verdicts of verification that
+    fetches every window, at nearly the same poses, with fewer network passes; the windows are
+    cached in the map store once, read back by the next process, rebuilt for another map."""
+    import json
+
+    from radar_lidar_loc.config import load_config
+    from radar_lidar_loc.mapping import MapStore
+    from radar_lidar_loc.tracking.localizer import LocalizerConfig, make_verifier
+
+    src, gen, poses = small_map
+    mdir = tmp_path / "map"
+    shutil.copytree(src, mdir)
+    store = MapStore(mdir)
+    fetched = make_verifier(store, load_config(LocalizerConfig, {"verification": {"precomputed_px": 0}}))
+    fast = make_verifier(store)
+    fast.prepare(embed=True)
+    w = fast.windows
+    assert w is not None and 0 < len(w) < len(poses) and w.embedded == len(w)
+    cache = mdir / "keyframes" / f"windows_{w.scan_matcher.embedder.net.source_hash}_384px"
+    assert sorted(p.name for p in cache.iterdir()) == sorted([*(f"{k}.npy" for k in range(len(w))), "index.json"])
+    assert fetched.windows is None
+    plain = GlobalLocalizer(store)
+    outcomes = []
+    for k, i in enumerate(range(60, len(poses) - 60, 30)):
+        q = poses[i] @ Pose2(0.3, 0.7, math.radians(10.0 if k % 2 else -10.0))
+        scan = gen.radar_scan(q, day=1, rng=np.random.default_rng(100 + k))
+        gp = plain.localize(scan)
+        before = fast.scan_matcher.matcher.windows_embedded
+        a, b = fetched.verify(scan, gp), fast.verify(scan, gp)
+        outcomes.append(a.outcome)
+        assert a.outcome == b.outcome, (a.text, b.text)
+        if a.accepted:
+            assert a.pose.distance(b.pose) < 0.3 and b.pose.distance(q) < 1.0
+        assert fast.scan_matcher.matcher.windows_embedded - before < len(fast.hypotheses(gp))
+    assert outcomes.count("verified") >= 2 and w.used > 0
+    # The next process reads them; a map rebuilt (another metadata hash) gets its own.
+    again = make_verifier(MapStore(mdir))
+    again.prepare(embed=True)
+    assert again.windows is not None and again.windows.embedded == 0 and len(again.windows) == len(w)
+    index = cache / "index.json"
+    meta = json.loads(index.read_text())
+    index.write_text(json.dumps({**meta, "map_meta_sha": "another map"}))
+    rebuilt = make_verifier(MapStore(mdir))
+    rebuilt.prepare(embed=True)
+    assert rebuilt.windows is not None and rebuilt.windows.embedded == len(w)
+    assert json.loads(index.read_text())["map_meta_sha"] == store.meta_sha
+    # The handcrafted matcher's windows are the map itself: nothing to precompute.
+    hand = make_verifier(store, load_config(LocalizerConfig, {"method": "handcrafted"}))
+    hand.prepare(embed=True)
+    assert hand.windows is None
+
+
 def test_missing_map_and_bad_weights(tmp_path):
     from radar_lidar_loc.mapping import MapStore
     from radar_lidar_loc.nn.onnx_export import export_weights

@@ -287,6 +287,33 @@ def test_an_embedded_scan_matches_as_its_bev_and_shares_the_radar_side(world):
     assert scan.side(0.1, (0.05, -0.1)) is side  # the same placement: computed once
 
 
+def test_snapped_matches_share_the_radar_side_by_rotation(world):
+    """`snap`: the search is centred on the grid pose nearest the prediction (the same match as
+    predicting that pose), and its radar side comes from one spectrum per rotation angle, equal to
+    the placement computed directly; neighbouring placements reuse the angles they share."""
+    m = Matcher(RawEmbedder())
+    step = math.radians(m.cfg.rotation_step_deg)
+    p = Pose2(300.0, 300.0, 0.2)
+    m.set_map(window(world, p, 384), p)
+    truth = p @ Pose2(2.0, -1.0, math.radians(4.0))
+    scan = m.embed_scan(window(world, truth, 256))
+    predicted = p @ Pose2(1.13, -0.62, math.radians(3.4))
+    snapped = m.match(scan, predicted, snap=True)
+    grid = p @ Pose2(1.0, -0.5, 2 * step)  # 0.5 m pixels, 1.5 deg steps: the nearest grid pose
+    plain = m.match(m.embed_scan(window(world, truth, 256)), grid)
+    assert np.allclose(snapped.offset, plain.offset, atol=1e-6) and snapped.pose.distance(plain.pose) < 1e-6
+    assert snapped.pose.distance(truth) < 0.3
+    for k in (2, -13, 25):  # 25: beyond the angles set aside at first (the grid grows)
+        side = scan.grid_side(k)
+        direct = radar_side(scan.embedding, k * step, np.zeros(2), m.cfg)
+        assert np.allclose(side.energy, direct.energy, rtol=1e-5)
+        assert np.abs(side.spectrum - direct.spectrum).max() <= 1e-4 * np.abs(direct.spectrum).max()
+        assert np.array_equal(side.mask_spectrum, direct.mask_spectrum) and side.area == direct.area
+    done = int(scan._grid_done.sum())
+    scan.grid_side(3)  # shares 8 of its 9 angles with k = 2
+    assert int(scan._grid_done.sum()) == done + 1
+
+
 def test_a_smaller_window_reaches_as_far_as_its_margin(world):
     m = Matcher(RawEmbedder())
     p = Pose2(300.0, 300.0, 0.0)

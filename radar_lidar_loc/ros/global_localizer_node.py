@@ -113,6 +113,7 @@ class GlobalLocalizerNode:
 
             verifier = make_verifier(store, self.cfg.tracking, self.base_to_radar)
             verifier.scan_matcher.warm_up()
+            verifier.prepare(embed=True)  # the map's windows for verification, now, not in the first answer
         self.localizer = GlobalLocalizer(store, self.cfg.weights or None, self.cfg.localizer, verifier)
         self.log = ThrottledLog(self.node, 5.0)
         self.diag = DiagnosticsReporter(self.node, "global localization")

@@ -282,9 +282,12 @@ class Localizer:
             self.radar_odometry.reset()
 
     def warm_up(self) -> None:
-        """Run the matcher's network at each image size it will see (`ScanMatcher.warm_up`)."""
+        """Run the matcher's network at each image size it will see (`ScanMatcher.warm_up`), and
+        embed the map's windows for verification (`HypothesisVerifier.prepare`)."""
         if self.scan_matcher is not None:
             self.scan_matcher.warm_up()
+        if self.verifier is not None:
+            self.verifier.prepare(embed=True)
 
     @property
     def map_store(self):

@@ -197,22 +197,32 @@ class RadarSide:
     area: float
 
 
-def radar_side(e_radar: np.ndarray, phi: float, g_frac: np.ndarray, cfg: MatcherConfig) -> RadarSide:
-    """The radar half of the distances: e_radar (C, H, W) float32 (C <= 4) placed at (phi rad,
-    g_frac (2,) m)."""
-    c_, h, w = e_radar.shape
-    n = cfg.fft_px
-    # Masked in the radar frame first (the disc maps onto the canvas disc), so the warped image
-    # needs no second pass; it differs from training's grid_sample path only at the rim.
-    hwc = channels_last(e_radar * _radar_disc(h, w, cfg.disc_radius_px))
-    angles = phi + cfg.thetas_rad
-    spectrum = np.empty((len(angles), (c_ + 1) // 2, n, n), np.complex64)
-    energy = np.empty(len(angles))
+def masked_radar(e_radar: np.ndarray, cfg: MatcherConfig) -> np.ndarray:
+    """(C, H, W) radar embedding -> its scored disc, channels last (`channels_last`). Masked in
+    the radar frame first (the disc maps onto the canvas disc), so a warped image needs no second
+    pass; it differs from training's grid_sample path only at the rim."""
+    _, h, w = e_radar.shape
+    return channels_last(e_radar * _radar_disc(h, w, cfg.disc_radius_px))
+
+
+def rotated_spectra(hwc: np.ndarray, angles: np.ndarray, g_frac: np.ndarray, cfg: MatcherConfig,
+                    spectrum: np.ndarray, energy: np.ndarray) -> None:
+    """`masked_radar`'s output placed at each of the R angles (rad) and g_frac (2,) m, written into
+    spectrum (R, P, N, N) complex64 (its channel pairs' DFTs) and energy (R,) (its sums of squares)."""
     for j, warped in enumerate(_warped(hwc, angles, g_frac, cfg)):
         flat = warped.reshape(-1)
         energy[j] = float(np.dot(flat, flat))
         for p, plane in enumerate(_planes(warped)):
             spectrum[j, p] = _dft(plane)
+
+
+def radar_side(e_radar: np.ndarray, phi: float, g_frac: np.ndarray, cfg: MatcherConfig) -> RadarSide:
+    """The radar half of the distances: e_radar (C, H, W) float32 (C <= 4) placed at (phi rad,
+    g_frac (2,) m)."""
+    angles = phi + cfg.thetas_rad
+    spectrum = np.empty((len(angles), (e_radar.shape[0] + 1) // 2, cfg.fft_px, cfg.fft_px), np.complex64)
+    energy = np.empty(len(angles))
+    rotated_spectra(masked_radar(e_radar, cfg), angles, g_frac, cfg, spectrum, energy)
     mask = disc_mask(g_frac, cfg)
     return RadarSide(spectrum, energy, _dft(mask), max(float(mask.sum()), 1.0))
 
@@ -415,7 +425,10 @@ class EmbeddedScan:
     scan matched at several poses pays the network and the radar-side FFTs once per placement.
 
     embedding: (C, W, W) float32; `side(phi, g_frac)` the radar half for that placement
-    (phi rad, g_frac (2,) m), cached for the last `keep` placements.
+    (phi rad, g_frac (2,) m), cached for the last `keep` placements; `grid_side(k)` the radar half
+    at phi = k rotation steps and no sub-pixel shift, from one spectrum per rotation angle kept
+    for the scan's life: matches whose placements are snapped to that grid (`Matcher.match`'s
+    `snap`) share every rotation they have in common.
     """
 
     def __init__(self, embedding: np.ndarray, cfg: MatcherConfig, keep: int = 4) -> None:
@@ -423,6 +436,50 @@ class EmbeddedScan:
         self.cfg = cfg
         self.keep = keep
         self._sides: dict[tuple[float, float, float], RadarSide] = {}
+        self._masked: np.ndarray | None = None
+        self._grid_first = 0  # angle index (rotation steps) of the grid arrays' first entry
+        self._grid_spectrum: np.ndarray | None = None  # (A, P, N, N) per angle index
+        self._grid_energy = np.empty(0)
+        self._grid_done = np.zeros(0, bool)
+        self._grid_mask: tuple[np.ndarray, float] | None = None
+
+    def grid_side(self, k: int) -> RadarSide:
+        """The radar half at phi = k * rotation_step_deg, g_frac = 0 (`radar_side(embedding,
+        k * step, 0)`, to float rounding of the angles)."""
+        cfg = self.cfg
+        lo, hi = k - cfg.rotation_steps, k + cfg.rotation_steps
+        spec = self._grid_spectrum
+        if spec is None or lo < self._grid_first or hi >= self._grid_first + len(spec):
+            # Sized once for every placement within the matcher's re-anchoring yaw (a match beyond
+            # it gets a new window at its own yaw, k = 0), grown only for a larger request.
+            reach = int(math.ceil(cfg.reanchor_yaw_deg / cfg.rotation_step_deg)) + cfg.rotation_steps
+            first = min(lo, -reach, self._grid_first if spec is not None else lo)
+            last = max(hi, reach, self._grid_first + len(spec) - 1 if spec is not None else hi)
+            grown = np.empty((last - first + 1, (self.embedding.shape[0] + 1) // 2, cfg.fft_px, cfg.fft_px),
+                             np.complex64)
+            energy, done = np.empty(len(grown)), np.zeros(len(grown), bool)
+            if spec is not None:
+                at = self._grid_first - first
+                grown[at:at + len(spec)], energy[at:at + len(spec)] = spec, self._grid_energy
+                done[at:at + len(spec)] = self._grid_done
+            self._grid_spectrum, self._grid_energy, self._grid_done = grown, energy, done
+            self._grid_first = first
+        if self._masked is None:
+            self._masked = masked_radar(self.embedding, cfg)
+        i0 = lo - self._grid_first
+        todo = [i for i in range(i0, i0 + 2 * cfg.rotation_steps + 1) if not self._grid_done[i]]
+        step = math.radians(cfg.rotation_step_deg)
+        zero = np.zeros(2)
+        for i in todo:  # one angle at a time: already computed neighbours are not redone
+            rotated_spectra(self._masked, np.array([(i + self._grid_first) * step]), zero, cfg,
+                            self._grid_spectrum[i:i + 1], self._grid_energy[i:i + 1])
+            self._grid_done[i] = True
+        if self._grid_mask is None:
+            mask = disc_mask(zero, cfg)
+            self._grid_mask = (_dft(mask), max(float(mask.sum()), 1.0))
+        sl = slice(i0, i0 + 2 * cfg.rotation_steps + 1)
+        assert self._grid_spectrum is not None
+        return RadarSide(self._grid_spectrum[sl], self._grid_energy[sl], *self._grid_mask)
 
     def side(self, phi: float, g_frac: tuple[float, float]) -> RadarSide:
         # Keyed to 1e-9 (m, rad): equal placements are those the matcher computes from equal poses.
@@ -464,11 +521,22 @@ class Matcher:
 
     def needs_map(self, predicted: Pose2) -> bool:
         """True when there is no window or `predicted` (radar pose, map frame) left the anchor's reach."""
-        if self.anchor is None:
+        if self.anchor is None or self._map_side is None:
             return True
-        g = self.anchor.inverse() @ predicted
-        return (max(abs(g.x), abs(g.y)) > self.reach_m()
-                or abs(math.degrees(g.yaw)) > self.cfg.reanchor_yaw_deg)
+        return not self.within_reach(self.anchor, self._map_side.size, predicted)
+
+    def within_reach(self, anchor: Pose2, size_px: int, pose: Pose2) -> bool:
+        """Whether a window of `size_px` centred at `anchor` serves radar pose `pose` (both map
+        frame): within `reach_m`'s margin per axis and `reanchor_yaw_deg`."""
+        margin_px = (size_px - self.cfg.fft_px) // 2 - 1
+        g = anchor.inverse() @ pose
+        return (max(abs(g.x), abs(g.y)) <= min(self.cfg.reanchor_distance_m, margin_px * self.cfg.resolution_m)
+                and abs(math.degrees(g.yaw)) <= self.cfg.reanchor_yaw_deg)
+
+    @property
+    def map_side(self) -> MapSide | None:
+        """The embedded window, prepared for the search (None without one)."""
+        return self._map_side
 
     def embed_window(self, window: np.ndarray) -> np.ndarray:
         """A map window (square, at least fft_px + 2 pixels, BEV convention) checked and embedded
@@ -492,6 +560,14 @@ class Matcher:
         self.anchor = anchor
         self.windows_embedded += 1
 
+    def set_map_side(self, side: MapSide, anchor: Pose2) -> None:
+        """Use a window embedded and prepared elsewhere (`tracking.window_embeddings`), centred at
+        `anchor` (radar pose, map frame); its width must be at least fft_px + 2."""
+        if side.size < self.cfg.fft_px + 2:
+            raise BadInputError(f"map window must be at least {self.cfg.fft_px + 2} pixels wide, got {side.size}")
+        self._map_side = side
+        self.anchor = anchor
+
     def clear_map(self) -> None:
         self._map_side = None
         self.anchor = None
@@ -503,10 +579,13 @@ class Matcher:
             raise BadInputError(f"radar BEV must be {self.cfg.radar_px} x {self.cfg.radar_px}, got {bev.shape}")
         return EmbeddedScan(self.embedder.embed(bev, "radar"), self.cfg)
 
-    def match(self, radar: np.ndarray | EmbeddedScan, predicted: Pose2) -> MatchResult:
+    def match(self, radar: np.ndarray | EmbeddedScan, predicted: Pose2, snap: bool = False) -> MatchResult:
         """Match a radar BEV (radar_px square, radar frame), or a scan already embedded
         (`embed_scan`: the network runs once for several matches), around `predicted` (radar pose,
-        map frame)."""
+        map frame). `snap`: search around the pose nearest `predicted` on the window's pixel grid
+        and the rotation grid instead (at most half a pixel and half a rotation step away, well
+        inside the search range), so that matches of one scan share its radar side
+        (`EmbeddedScan.grid_side`; verification matches one scan at up to 30 poses)."""
         t0 = time.perf_counter()
         cfg = self.cfg
         if self._map_side is None or self.anchor is None:
@@ -518,7 +597,13 @@ class Matcher:
         m0r, m0c = (a - n) // 2 + i_r, (a - n) // 2 + i_c
         if not (0 <= m0r <= a - n and 0 <= m0c <= a - n):
             raise BadInputError(f"predicted pose is {g.x:.1f}, {g.y:.1f} m from the map window centre: outside the window")
-        side = scan.side(g.yaw, (g.x + i_r * res, g.y + i_c * res))
+        if snap:
+            k = int(round(math.degrees(g.yaw) / cfg.rotation_step_deg))
+            g = Pose2(-i_r * res, -i_c * res, k * math.radians(cfg.rotation_step_deg))
+            predicted = self.anchor @ g
+            side = scan.grid_side(k)
+        else:
+            side = scan.side(g.yaw, (g.x + i_r * res, g.y + i_c * res))
         d = map_distances(side, self._map_side.crop(m0r, m0c, n), cfg)
         temp = self.embedder.temperature
         if temp is None:  # handcrafted: scale by this scan's own spread of distances

@@ -25,6 +25,7 @@ from radar_lidar_loc.tracking.matcher import (
     MatchResult,
     RawEmbedder,
 )
+from radar_lidar_loc.tracking.window_embeddings import VerificationWindows
 
 
 def make_embedder(cfg):
@@ -99,27 +100,41 @@ class ScanMatcher:
         """The binary map window of `size_px` at the matcher's resolution around a radar pose."""
         return self.map.window(radar_pose, size_px, self.cfg.resolution_m)
 
+    def _set_window(self, radar_pose: Pose2, size_px: int, windows: VerificationWindows | None) -> None:
+        """The matcher's window for `radar_pose`: an embedded one that serves it, else fetched there."""
+        hit = windows.lookup(radar_pose) if windows is not None else None
+        if hit is not None:
+            self.matcher.set_map_side(*hit)
+            return
+        self.matcher.set_map(self.window(radar_pose, size_px), radar_pose)
+        side = self.matcher.map_side
+        if windows is not None and side is not None:
+            windows.remember(side, radar_pose)
+
     def embed(self, bev: np.ndarray) -> EmbeddedScan:
         """`bev` (`self.bev`'s) embedded once for several `match_at` calls."""
         return self.matcher.embed_scan(bev)
 
     def match_at(self, scan: np.ndarray | EmbeddedScan, base: Pose2, refine: bool,
-                 window_px: int | None = None) -> tuple[MatchResult, Pose2, np.ndarray]:
+                 window_px: int | None = None, snap: bool = False,
+                 windows: VerificationWindows | None = None) -> tuple[MatchResult, Pose2, np.ndarray]:
         """Match `scan` (the scan's BEV, `self.bev`, or that BEV embedded, `self.embed`) around base
         pose `base`, a map window of `window_px` (None = `anchor_px`) fetched there when the current
         one does not reach -> (match, matched base pose, its 3x3 covariance). `refine`: match once
-        more from the result when it lands at the search edge."""
+        more from the result when it lands at the search edge. `snap`: `Matcher.match`'s.
+        `windows`: windows embedded beforehand, used instead of a fetch where one serves the pose
+        (a window fetched and embedded here is added to them)."""
         if not isinstance(scan, EmbeddedScan):
             scan = self.embed(scan)
         size = window_px or self.cfg.anchor_px
         predicted_radar = base @ self.base_to_radar
         if self.matcher.needs_map(predicted_radar):
-            self.matcher.set_map(self.window(predicted_radar, size), predicted_radar)
-        match = self.matcher.match(scan, predicted_radar)
+            self._set_window(predicted_radar, size, windows)
+        match = self.matcher.match(scan, predicted_radar, snap)
         if refine and match.at_edge:
             if self.matcher.needs_map(match.pose):
-                self.matcher.set_map(self.window(match.pose, size), match.pose)
-            match = self.matcher.match(scan, match.pose)
+                self._set_window(match.pose, size, windows)
+            match = self.matcher.match(scan, match.pose, snap)
         # Offset covariance -> radar pose (rotate by the predicted yaw) -> base pose (T_r @ E^-1).
         e_inv = self.base_to_radar.inverse()
         j1 = rot3(match.pose.yaw - float(match.offset[2]))

@@ -30,6 +30,7 @@ from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.radar import PolarScan
 from radar_lidar_loc.tracking.map_agreement import map_agreement, strong_returns
 from radar_lidar_loc.tracking.scan_matching import ScanMatcher
+from radar_lidar_loc.tracking.window_embeddings import EAGER_ANCHORS, VerificationWindows, WindowEmbeddings
 
 VERIFIED = "verified"
 NONE_VERIFIED = "none_verified"
@@ -51,6 +52,11 @@ class VerificationConfig:
     # 288 px refused one of 47 urban queries (seed 1001) that 384 verified (the match moved 0.1 m
     # and lost its map agreement); 320 px gave 384's matches: 320 (docs/performance.md).
     window_px: int = 320
+    # Windows of this width embedded once per map at anchors along its keyframes and used for
+    # the places they serve (`tracking.window_embeddings`; 0 = off: every place fetches and
+    # embeds its own window). 384 px serve places up to (384 - 320) / 2 px = 16 m from an anchor
+    # with the context of a 320 px window centred on the place (docs/performance.md).
+    precomputed_px: int = 384
     ratio: float = 0.7
     min_confidence: float = 0.5
     separation_m: float = 10.0
@@ -64,6 +70,9 @@ class VerificationConfig:
         if self.window_px < 0 or self.window_px % 4:
             raise BadInputError(f"parameter 'verification.window_px' must be 0 or a positive multiple of 4, "
                                 f"got {self.window_px}")
+        if self.precomputed_px < 0 or self.precomputed_px % 4:
+            raise BadInputError(f"parameter 'verification.precomputed_px' must be 0 or a positive multiple of 4, "
+                                f"got {self.precomputed_px}")
         if self.candidates < 1:
             raise BadInputError(f"parameter 'verification.candidates' must be >= 1, got {self.candidates}")
         for name in ("ratio", "min_confidence"):
@@ -131,6 +140,26 @@ class HypothesisVerifier:
     def __init__(self, scan_matcher: ScanMatcher, cfg: VerificationConfig | None = None) -> None:
         self.scan_matcher = scan_matcher
         self.cfg = cfg or VerificationConfig()
+        self.windows: WindowEmbeddings | None = None  # those of the map source below
+        self._windows_source: object = None
+
+    def prepare(self, embed: bool = False) -> None:
+        """Set up the precomputed windows of the current map source (`tracking.window_embeddings`;
+        a source without keyframes, such as the tracker's `/map/local` window, has none; a new
+        source replaces them). `embed`: also embed (or read from the map's cache) every window now,
+        when the map has at most `EAGER_ANCHORS` anchors, as the nodes do at start-up: ~30 ms per
+        anchor (~13 anchors per 100 m of urban keyframe trajectory) the first time a map is used
+        with these weights; otherwise each is embedded when a verification first needs it."""
+        src = self.scan_matcher.map.source
+        if src is not self._windows_source:
+            self._windows_source = src
+            self.windows = None
+            c = self.cfg
+            width = c.window_px or self.scan_matcher.cfg.anchor_px
+            if src is not None and c.precomputed_px > width:
+                self.windows = WindowEmbeddings.for_map(src, self.scan_matcher, c.precomputed_px, width)
+        if embed and self.windows is not None and len(self.windows) <= EAGER_ANCHORS:
+            self.windows.embed_all()
 
     @property
     def base_to_radar(self) -> Pose2:
@@ -156,13 +185,18 @@ class HypothesisVerifier:
         matched = []  # (confidence, base pose, covariance, matched radar pose) of every match off the edge
         notes = []
         # One scan: one BEV and one embedding for every place; each place's window is fetched at
-        # the place itself, so every first match shares the radar side of the search too.
+        # the place itself, so every first match shares the radar side of the search too, and
+        # the matches in a reused window or from an edge result, snapped to the window's pixel
+        # and rotation grid, share its rotations.
+        self.prepare()
+        windows = VerificationWindows(sm.matcher, self.windows)
         embedded = sm.embed(sm.bev(scan, sm.cfg.radar_px, velocity))
         for hyp in self.hypotheses(gp):
             if not sm.covers(hyp):
                 notes.append(f"({hyp.x:.1f}, {hyp.y:.1f}): no map there yet")
                 continue
-            match, pose, cov = sm.match_at(embedded, hyp, refine=True, window_px=c.window_px or None)
+            match, pose, cov = sm.match_at(embedded, hyp, refine=True, window_px=c.window_px or None, snap=True,
+                                           windows=windows)
             notes.append(f"({hyp.x:.1f}, {hyp.y:.1f}): confidence {match.confidence:.2f}"
                          + (" at edge" if match.at_edge else ""))
             if not match.at_edge:

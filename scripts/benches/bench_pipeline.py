@@ -1,5 +1,5 @@
 """`make bench` group "pipeline": the core localizer per scan and the verification of a global
-answer, on one torch thread (a node's), through the public API only, so that `--baseline REV`
+answer, on one thread (a node's), through the public API only, so that `--baseline REV`
 runs the same measurement on an earlier implementation (scripts/bench.py).
 
 Per scan: `Localizer.process` over the first 200 scans of the bench drive (`drive_data`), from
@@ -10,7 +10,9 @@ dropped after, as the tracker node receives and frees each message: holding all 
 scans (6 MB each) in a list, as this bench did until 2026-12-24, fragments the heap so that the
 matcher's per-scan buffers land on fresh pages (~970 page faults a scan), which cost 9 ms of the
 median and 17 ms of the p95 (docs/performance.md). Verification: 12 scans spread over the drive,
-the place-recognition answer (top 15 places) checked by the tracker's verifier.
+the place-recognition answer (top 15 places) checked by the tracker's verifier, its precomputed
+map windows set up first as the nodes do at start-up (`HypothesisVerifier.prepare`, timed apart:
+the embedding of every window the first time, reading the map store's cache after).
 """
 
 from __future__ import annotations
@@ -73,6 +75,15 @@ def register(bench, timeit) -> None:
         loc = None
         cfg = LocalizerConfig()
         verifier = make_verifier(store, cfg, ext)
+        prepare = getattr(verifier, "prepare", None)  # as the nodes do at start-up, where the code has it
+        if prepare is not None:
+            t0 = time.perf_counter()
+            prepare(embed=True)
+            windows = getattr(verifier, "windows", None)
+            out["verification set-up at start-up (the map's precomputed windows)"] = {
+                "median_ms": (time.perf_counter() - t0) * 1e3, "p95_ms": (time.perf_counter() - t0) * 1e3, "n": 1,
+                "anchors": len(windows) if windows is not None else 0,
+                "embedded_now": windows.embedded if windows is not None else 0}
         gl = GlobalLocalizer(store)
         step = max(1, scans // QUERIES)
         with_gt = (f for _, f in zip(range(SCANS), session.radar_frames(), strict=False) if f.gt is not None)
