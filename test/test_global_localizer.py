@@ -163,6 +163,8 @@ def test_precomputed_windows_verify_as_fetched_windows_and_are_cached_in_the_map
     src, gen, poses = small_map
     mdir = tmp_path / "map"
     shutil.copytree(src, mdir)
+    for cached in (mdir / "keyframes").glob("windows_*"):
+        shutil.rmtree(cached)  # another test's verifier on the shared map made them
     store = MapStore(mdir)
     fetched = make_verifier(store, load_config(LocalizerConfig, {"verification": {"precomputed_px": 0}}))
     fast = make_verifier(store)

@@ -309,9 +309,15 @@ def test_snapped_matches_share_the_radar_side_by_rotation(world):
         assert np.allclose(side.energy, direct.energy, rtol=1e-5)
         assert np.abs(side.spectrum - direct.spectrum).max() <= 1e-4 * np.abs(direct.spectrum).max()
         assert np.array_equal(side.mask_spectrum, direct.mask_spectrum) and side.area == direct.area
-    done = int(scan._grid_done.sum())
+    done = int(scan._rotations.done.sum())
     scan.grid_side(3)  # shares 8 of its 9 angles with k = 2
-    assert int(scan._grid_done.sum()) == done + 1
+    assert int(scan._rotations.done.sum()) == done + 1
+    other = m.embed_scan(window(world, p, 256))  # the next scan takes the matcher's grid over, empty
+    other.grid_side(0)
+    assert int(other._rotations.done.sum()) == 2 * m.cfg.rotation_steps + 1
+    again = scan.grid_side(2)  # and the first one computes its angles again
+    assert np.abs(again.spectrum - radar_side(scan.embedding, 2 * step, np.zeros(2), m.cfg).spectrum).max() \
+        <= 1e-4 * np.abs(again.spectrum).max()
 
 
 def test_a_smaller_window_reaches_as_far_as_its_margin(world):

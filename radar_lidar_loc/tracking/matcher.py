@@ -28,6 +28,7 @@ test/test_matcher.py holds the two to the same distances.
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import time
 from collections.abc import Iterator
@@ -420,27 +421,71 @@ class MatchResult:
     runtime_ms: float
 
 
+class RotationGrid:
+    """Spectra of one scan's radar embedding at rotation angles k * rotation_step_deg (g_frac = 0),
+    filled on demand (`EmbeddedScan.grid_side`). One per `Matcher`, handed from scan to scan: the
+    ~40 MB of spectra are allocated once, not paged in afresh for every verification; the scan
+    that uses it last owns it (`owner`, a scan's serial number) and a new owner starts empty.
+
+    first: angle index of entry 0; spectrum (A, P, N, N) complex64; energy (A,); done (A,) bool.
+    """
+
+    def __init__(self) -> None:
+        self.owner = -1
+        self.first = 0
+        self.spectrum: np.ndarray | None = None
+        self.energy = np.empty(0)
+        self.done = np.zeros(0, bool)
+
+    def claim(self, owner: int) -> None:
+        if self.owner != owner:
+            self.owner = owner
+            self.done[:] = False
+
+    def cover(self, lo: int, hi: int, pairs: int, cfg: MatcherConfig) -> np.ndarray:
+        """Make entries for angle indices lo..hi exist (computed ones kept) -> the spectrum array."""
+        spec = self.spectrum
+        if spec is not None and spec.shape[1] == pairs and self.first <= lo and hi < self.first + len(spec):
+            return spec
+        # Sized for every placement within the matcher's re-anchoring yaw (a match beyond it gets
+        # a new window at its own yaw, k = 0), grown only for a larger request.
+        reach = int(math.ceil(cfg.reanchor_yaw_deg / cfg.rotation_step_deg)) + cfg.rotation_steps
+        same = spec is not None and spec.shape[1] == pairs
+        first = min(lo, -reach, self.first if same else lo)
+        last = max(hi, reach, self.first + len(spec) - 1 if same and spec is not None else hi)
+        grown = np.empty((last - first + 1, pairs, cfg.fft_px, cfg.fft_px), np.complex64)
+        energy, done = np.empty(len(grown)), np.zeros(len(grown), bool)
+        if same and spec is not None:
+            at = self.first - first
+            grown[at:at + len(spec)], energy[at:at + len(spec)] = spec, self.energy
+            done[at:at + len(spec)] = self.done
+        self.spectrum, self.energy, self.done, self.first = grown, energy, done, first
+        return grown
+
+
+_serials = itertools.count()
+
+
 class EmbeddedScan:
     """A radar BEV (radar frame) embedded once, with its `RadarSide` per placement kept, so that one
     scan matched at several poses pays the network and the radar-side FFTs once per placement.
 
     embedding: (C, W, W) float32; `side(phi, g_frac)` the radar half for that placement
     (phi rad, g_frac (2,) m), cached for the last `keep` placements; `grid_side(k)` the radar half
-    at phi = k rotation steps and no sub-pixel shift, from one spectrum per rotation angle kept
-    for the scan's life: matches whose placements are snapped to that grid (`Matcher.match`'s
-    `snap`) share every rotation they have in common.
+    at phi = k rotation steps and no sub-pixel shift, from one spectrum per rotation angle
+    (`RotationGrid`; `rotations`: the matcher's, None = a private one): matches whose placements
+    are snapped to that grid (`Matcher.match`'s `snap`) share every rotation they have in common.
     """
 
-    def __init__(self, embedding: np.ndarray, cfg: MatcherConfig, keep: int = 4) -> None:
+    def __init__(self, embedding: np.ndarray, cfg: MatcherConfig, keep: int = 4,
+                 rotations: RotationGrid | None = None) -> None:
         self.embedding = embedding
         self.cfg = cfg
         self.keep = keep
         self._sides: dict[tuple[float, float, float], RadarSide] = {}
         self._masked: np.ndarray | None = None
-        self._grid_first = 0  # angle index (rotation steps) of the grid arrays' first entry
-        self._grid_spectrum: np.ndarray | None = None  # (A, P, N, N) per angle index
-        self._grid_energy = np.empty(0)
-        self._grid_done = np.zeros(0, bool)
+        self._rotations = rotations if rotations is not None else RotationGrid()
+        self._serial = next(_serials)
         self._grid_mask: tuple[np.ndarray, float] | None = None
 
     def grid_side(self, k: int) -> RadarSide:
@@ -448,38 +493,24 @@ class EmbeddedScan:
         k * step, 0)`, to float rounding of the angles)."""
         cfg = self.cfg
         lo, hi = k - cfg.rotation_steps, k + cfg.rotation_steps
-        spec = self._grid_spectrum
-        if spec is None or lo < self._grid_first or hi >= self._grid_first + len(spec):
-            # Sized once for every placement within the matcher's re-anchoring yaw (a match beyond
-            # it gets a new window at its own yaw, k = 0), grown only for a larger request.
-            reach = int(math.ceil(cfg.reanchor_yaw_deg / cfg.rotation_step_deg)) + cfg.rotation_steps
-            first = min(lo, -reach, self._grid_first if spec is not None else lo)
-            last = max(hi, reach, self._grid_first + len(spec) - 1 if spec is not None else hi)
-            grown = np.empty((last - first + 1, (self.embedding.shape[0] + 1) // 2, cfg.fft_px, cfg.fft_px),
-                             np.complex64)
-            energy, done = np.empty(len(grown)), np.zeros(len(grown), bool)
-            if spec is not None:
-                at = self._grid_first - first
-                grown[at:at + len(spec)], energy[at:at + len(spec)] = spec, self._grid_energy
-                done[at:at + len(spec)] = self._grid_done
-            self._grid_spectrum, self._grid_energy, self._grid_done = grown, energy, done
-            self._grid_first = first
+        grid = self._rotations
+        grid.claim(self._serial)
+        spec = grid.cover(lo, hi, (self.embedding.shape[0] + 1) // 2, cfg)
         if self._masked is None:
             self._masked = masked_radar(self.embedding, cfg)
-        i0 = lo - self._grid_first
-        todo = [i for i in range(i0, i0 + 2 * cfg.rotation_steps + 1) if not self._grid_done[i]]
+        i0 = lo - grid.first
         step = math.radians(cfg.rotation_step_deg)
         zero = np.zeros(2)
-        for i in todo:  # one angle at a time: already computed neighbours are not redone
-            rotated_spectra(self._masked, np.array([(i + self._grid_first) * step]), zero, cfg,
-                            self._grid_spectrum[i:i + 1], self._grid_energy[i:i + 1])
-            self._grid_done[i] = True
+        for i in range(i0, i0 + 2 * cfg.rotation_steps + 1):
+            if not grid.done[i]:  # one angle at a time: already computed neighbours are not redone
+                rotated_spectra(self._masked, np.array([(i + grid.first) * step]), zero, cfg,
+                                spec[i:i + 1], grid.energy[i:i + 1])
+                grid.done[i] = True
         if self._grid_mask is None:
             mask = disc_mask(zero, cfg)
             self._grid_mask = (_dft(mask), max(float(mask.sum()), 1.0))
         sl = slice(i0, i0 + 2 * cfg.rotation_steps + 1)
-        assert self._grid_spectrum is not None
-        return RadarSide(self._grid_spectrum[sl], self._grid_energy[sl], *self._grid_mask)
+        return RadarSide(spec[sl], grid.energy[sl], *self._grid_mask)
 
     def side(self, phi: float, g_frac: tuple[float, float]) -> RadarSide:
         # Keyed to 1e-9 (m, rad): equal placements are those the matcher computes from equal poses.
@@ -506,6 +537,7 @@ class Matcher:
         self.cfg = cfg or MatcherConfig()
         self.anchor: Pose2 | None = None
         self._map_side: MapSide | None = None  # the embedded window, prepared for the search
+        self._rotations = RotationGrid()  # shared by the scans it embeds (`EmbeddedScan.grid_side`)
         self.windows_embedded = 0
 
     def has_map(self) -> bool:
@@ -577,7 +609,7 @@ class Matcher:
         bev = np.asarray(radar_bev, dtype=np.float32)
         if bev.shape != (self.cfg.radar_px, self.cfg.radar_px):
             raise BadInputError(f"radar BEV must be {self.cfg.radar_px} x {self.cfg.radar_px}, got {bev.shape}")
-        return EmbeddedScan(self.embedder.embed(bev, "radar"), self.cfg)
+        return EmbeddedScan(self.embedder.embed(bev, "radar"), self.cfg, rotations=self._rotations)
 
     def match(self, radar: np.ndarray | EmbeddedScan, predicted: Pose2, snap: bool = False) -> MatchResult:
         """Match a radar BEV (radar_px square, radar frame), or a scan already embedded

@@ -111,13 +111,16 @@ class WindowEmbeddings:
         c0 = (self.px - self.size_px) // 2
         w = np.ascontiguousarray(np.moveaxis(e[:, c0:c0 + self.size_px, c0:c0 + self.size_px], 0, -1), np.float16)
         self.embedded += 1
-        self._windows[k] = w
         if path is not None:
             try:
                 with atomic_path(path) as tmp:
                     np.save(tmp, w, allow_pickle=False)
-            except OSError:
+                # Read back as a memory map, as a later process would: its pages are shared
+                # with the page cache and come into this process only where a lookup reads them.
+                w = np.load(path, mmap_mode="r", allow_pickle=False)
+            except (OSError, ValueError):
                 self.directory = None  # read-only map: the rest stay in memory too
+        self._windows[k] = w
         return w
 
     def embed_all(self) -> int:
