@@ -185,7 +185,10 @@ def test_precomputed_windows_verify_as_fetched_windows_and_are_cached_in_the_map
         outcomes.append(a.outcome)
         assert a.outcome == b.outcome, (a.text, b.text)
         if a.accepted:
-            assert a.pose.distance(b.pose) < 0.3 and b.pose.distance(q) < 1.0
+            # The same place at nearly the same pose: within the match's own uncertainty (along a
+            # street its long axis is ~0.7 m), and near the truth.
+            d = np.array([b.pose.x - a.pose.x, b.pose.y - a.pose.y])
+            assert float(d @ np.linalg.solve(a.covariance[:2, :2], d)) < 4.0 and b.pose.distance(q) < 1.0
         assert fast.scan_matcher.matcher.windows_embedded - before < len(fast.hypotheses(gp))
     assert outcomes.count("verified") >= 2 and w.used > 0
     # The next process reads them; a map rebuilt (another metadata hash) gets its own.

@@ -237,6 +237,7 @@ class MapSide:
 
     hwc: np.ndarray
     sq: np.ndarray
+    precomputed: bool = False  # embedded before the query, off the place (`tracking.window_embeddings`)
 
     @staticmethod
     def of(e_map: np.ndarray) -> MapSide:
@@ -249,7 +250,7 @@ class MapSide:
         return self.sq.shape[-1]
 
     def crop(self, r0: int, c0: int, n: int) -> MapSide:
-        return MapSide(self.hwc[r0:r0 + n, c0:c0 + n], self.sq[r0:r0 + n, c0:c0 + n])
+        return MapSide(self.hwc[r0:r0 + n, c0:c0 + n], self.sq[r0:r0 + n, c0:c0 + n], self.precomputed)
 
 
 @functools.lru_cache(maxsize=4)

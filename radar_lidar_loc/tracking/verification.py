@@ -182,7 +182,9 @@ class HypothesisVerifier:
         sm, c = self.scan_matcher, self.cfg
         velocity = (0.0, 0.0, 0.0) if velocity is None else velocity
         need = c.bar(baseline)
-        matched = []  # (confidence, base pose, covariance, matched radar pose) of every match off the edge
+        # (confidence, base pose, covariance, matched radar pose, matched in a precomputed window)
+        # of every match off the edge
+        matched = []
         notes = []
         # One scan: one BEV and one embedding for every place; each place's window is fetched at
         # the place itself, so every first match shares the radar side of the search too, and
@@ -200,10 +202,11 @@ class HypothesisVerifier:
             notes.append(f"({hyp.x:.1f}, {hyp.y:.1f}): confidence {match.confidence:.2f}"
                          + (" at edge" if match.at_edge else ""))
             if not match.at_edge:
-                matched.append((match.confidence, pose, cov, match.pose))
-        sm.clear()  # the anchor is at the last hypothesis: the track refetches its own
+                side = sm.matcher.map_side
+                matched.append((match.confidence, pose, cov, match.pose, side is not None and side.precomputed))
         matched.sort(key=lambda t: -t[0])
         if not matched or matched[0][0] < need:
+            sm.clear()  # the anchor is at the last hypothesis: the track refetches its own
             return Verdict(NONE_VERIFIED, need, tuple(notes), confidence=matched[0][0] if matched else float("nan"))
         best = matched[0]
         # Rivals need not pass the bar themselves: a place elsewhere that fits nearly as well makes
@@ -226,8 +229,21 @@ class HypothesisVerifier:
                       if t is not best and t[1].distance(best[1]) > c.separation_m
                       and a >= c.agreement_ratio * agreement[k]]
             if best[0] < need:
+                sm.clear()
                 return Verdict(AGREEMENT_BELOW_BAR, need, tuple(notes), confidence=best[0])
         if rivals:
+            sm.clear()
             return Verdict(AMBIGUOUS, need, tuple(notes), confidence=best[0], rivals=len(rivals))
-        cov = best[2] + np.diag([0.25, 0.25, math.radians(1.0) ** 2])
-        return Verdict(VERIFIED, need, tuple(notes), best[1], cov, best[0])
+        pose, cov = best[1], best[2]
+        if best[4]:
+            # Matched in a window embedded off the place: the decision stands, the answer's pose
+            # is matched once more in a window fetched and embedded at it (urban seed 1001, 49
+            # queries: verified poses up to 2.9 m off without this, 1.0 m with windows at the place).
+            radar = best[3]
+            sm.matcher.set_map(sm.window(radar, c.window_px or sm.cfg.anchor_px), radar)
+            again, again_pose, again_cov = sm.match_at(embedded, pose, refine=False, snap=True)
+            if not again.at_edge:
+                pose, cov = again_pose, again_cov
+        sm.clear()  # the anchor is at the last hypothesis: the track refetches its own
+        cov = cov + np.diag([0.25, 0.25, math.radians(1.0) ** 2])
+        return Verdict(VERIFIED, need, tuple(notes), pose, cov, best[0])

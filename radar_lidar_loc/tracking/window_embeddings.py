@@ -88,8 +88,8 @@ class WindowEmbeddings:
                 self.used += 1
                 if hwc.shape[-1] == 1:
                     plane = np.ascontiguousarray(hwc[..., 0])
-                    return MapSide(plane, plane * plane), anchor
-                return MapSide(hwc, np.einsum("ijc,ijc->ij", hwc, hwc)), anchor
+                    return MapSide(plane, plane * plane, precomputed=True), anchor
+                return MapSide(hwc, np.einsum("ijc,ijc->ij", hwc, hwc), precomputed=True), anchor
         return None
 
     def window(self, k: int) -> np.ndarray:
