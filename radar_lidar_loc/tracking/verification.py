@@ -238,7 +238,9 @@ class HypothesisVerifier:
         if best[4]:
             # Matched in a window embedded off the place: the decision stands, the answer's pose
             # is matched once more in a window fetched and embedded at it (urban seed 1001, 49
-            # queries: verified poses up to 2.9 m off without this, 1.0 m with windows at the place).
+            # queries: verified poses up to 2.86 m off without this, 1.05 m with it; matching again
+            # from the hypothesis instead, as the verifier without precomputed windows does,
+            # left 2.92 m: an along-street look-alike; docs/place_recognition.md).
             radar = best[3]
             sm.matcher.set_map(sm.window(radar, c.window_px or sm.cfg.anchor_px), radar)
             again, again_pose, again_cov = sm.match_at(embedded, pose, refine=False, snap=True)
