@@ -182,8 +182,8 @@ class HypothesisVerifier:
         sm, c = self.scan_matcher, self.cfg
         velocity = (0.0, 0.0, 0.0) if velocity is None else velocity
         need = c.bar(baseline)
-        # (confidence, base pose, covariance, matched radar pose, matched in a precomputed window)
-        # of every match off the edge
+        # (confidence, base pose, covariance, matched radar pose, matched in a precomputed window,
+        # the hypothesis) of every match off the edge
         matched = []
         notes = []
         # One scan: one BEV and one embedding for every place; each place's window is fetched at
@@ -203,7 +203,7 @@ class HypothesisVerifier:
                          + (" at edge" if match.at_edge else ""))
             if not match.at_edge:
                 side = sm.matcher.map_side
-                matched.append((match.confidence, pose, cov, match.pose, side is not None and side.precomputed))
+                matched.append((match.confidence, pose, cov, match.pose, side is not None and side.precomputed, hyp))
         matched.sort(key=lambda t: -t[0])
         if not matched or matched[0][0] < need:
             sm.clear()  # the anchor is at the last hypothesis: the track refetches its own
@@ -236,14 +236,16 @@ class HypothesisVerifier:
             return Verdict(AMBIGUOUS, need, tuple(notes), confidence=best[0], rivals=len(rivals))
         pose, cov = best[1], best[2]
         if best[4]:
-            # Matched in a window embedded off the place: the decision stands, the answer's pose
-            # is matched once more in a window fetched and embedded at it (urban seed 1001, 49
-            # queries: verified poses up to 2.86 m off without this, 1.05 m with it; matching again
-            # from the hypothesis instead, as the verifier without precomputed windows does,
-            # left 2.92 m: an along-street look-alike; docs/place_recognition.md).
-            radar = best[3]
+            # The precomputed windows rank the places; the answer's pose and covariance are the
+            # match the verifier makes without them: in a window fetched at the place. Their
+            # windows lie off the place and turned by up to 20 deg, and on the 11 real Oxford
+            # scans the poses matched in them lay 0.26 m (median) from the truth against 0.14 m
+            # in windows at the place (docs/place_recognition.md).
+            place = best[5]
+            radar = place @ sm.base_to_radar
             sm.matcher.set_map(sm.window(radar, c.window_px or sm.cfg.anchor_px), radar)
-            again, again_pose, again_cov = sm.match_at(embedded, pose, refine=False, snap=True)
+            again, again_pose, again_cov = sm.match_at(embedded, place, refine=True, window_px=c.window_px or None,
+                                                       snap=True)
             if not again.at_edge:
                 pose, cov = again_pose, again_cov
         sm.clear()  # the anchor is at the last hypothesis: the track refetches its own
