@@ -14,6 +14,14 @@ less than `agreement_ratio` of its agreement and it clears the bar itself: a con
 global pose is thus refused. The tracker (`Localizer`, on every global answer) and the global
 localizer (`GlobalLocalizer`'s verifier) use this one class.
 
+"The map window at the place" is, where one serves it, a window the map had embedded before the
+query (`tracking.window_embeddings`, `precomputed_px`; `prepare`), else one fetched and embedded
+there, which later places of the same answer reuse where it reaches. Such windows rank the places;
+an answer ranked in a precomputed window is matched once more in a window fetched at its place,
+so its pose and covariance are those the verifier gives without precomputed windows. The matches
+are centred on their window's pixel and rotation grid (`Matcher.match`'s `snap`), so the scan's
+rotated spectra serve all its places.
+
 Frames: poses are base_link in `map`; velocities base_link's (vx m/s, vy m/s, wz rad/s) in its own
 frame during the scan (for the de-skew).
 """
