@@ -202,6 +202,16 @@ def test_precomputed_windows_verify_as_fetched_windows_and_are_cached_in_the_map
     rebuilt.prepare(embed=True)
     assert rebuilt.windows is not None and rebuilt.windows.embedded == len(w)
     assert json.loads(index.read_text())["map_meta_sha"] == store.meta_sha
+    # Windows over a tile the store could not read are kept in memory, not cached beside the map.
+    size = float(store.meta["tile_size_m"])
+    x0, y0 = w.anchors[0, :2]
+    (mdir / "tiles" / f"x{int(x0 // size)}_y{int(y0 // size)}.png").write_bytes(b"not a png")
+    shutil.rmtree(cache)
+    damaged = MapStore(mdir, bad_tiles="unknown")
+    v = make_verifier(damaged)
+    v.prepare(embed=True)
+    assert damaged.bad_tiles and v.windows is not None and v.windows.embedded == len(w)
+    assert len(list(cache.glob("*.npy"))) < len(w)
     # The handcrafted matcher's windows are the map itself: nothing to precompute.
     hand = make_verifier(store, load_config(LocalizerConfig, {"method": "handcrafted"}))
     hand.prepare(embed=True)

@@ -111,7 +111,9 @@ class WindowEmbeddings:
         c0 = (self.px - self.size_px) // 2
         w = np.ascontiguousarray(np.moveaxis(e[:, c0:c0 + self.size_px, c0:c0 + self.size_px], 0, -1), np.float16)
         self.embedded += 1
-        if path is not None:
+        # A window over a tile the store found unreadable (read as unknown area) is kept for this
+        # process only: cached, it would outlive the tile's repair.
+        if path is not None and not getattr(sm.map.source, "bad_tiles", None):
             try:
                 with atomic_path(path) as tmp:
                     np.save(tmp, w, allow_pickle=False)
