@@ -244,6 +244,13 @@ class MapSide:
         """From a (C, W, W) float32 embedding."""
         return MapSide(channels_last(e_map), np.einsum("cij,cij->ij", e_map, e_map))
 
+    @staticmethod
+    def of_channels_last(hwc: np.ndarray, precomputed: bool = False) -> MapSide:
+        """From an embedding already channels last ((W, W, C) or (W, W) float32; a precomputed
+        window, `tracking.window_embeddings`)."""
+        sq = hwc * hwc if hwc.ndim == 2 else np.einsum("ijc,ijc->ij", hwc, hwc)
+        return MapSide(hwc, sq, precomputed)
+
     @property
     def size(self) -> int:
         """The window's width (pixels)."""
@@ -428,7 +435,8 @@ class RotationGrid:
     ~40 MB of spectra are allocated once, not paged in afresh for every verification; the scan
     that uses it last owns it (`owner`, a scan's serial number) and a new owner starts empty.
 
-    first: angle index of entry 0; spectrum (A, P, N, N) complex64; energy (A,); done (A,) bool.
+    first: angle index of entry 0; spectrum (A, P, N, N) complex64; energy (A,); done (A,) bool;
+    mask: the DFT of the disc mask at g_frac = 0 and its area (the same for every scan).
     """
 
     def __init__(self) -> None:
@@ -437,6 +445,7 @@ class RotationGrid:
         self.spectrum: np.ndarray | None = None
         self.energy = np.empty(0)
         self.done = np.zeros(0, bool)
+        self.mask: tuple[np.ndarray, float] | None = None
 
     def claim(self, owner: int) -> None:
         if self.owner != owner:
@@ -445,21 +454,21 @@ class RotationGrid:
 
     def cover(self, lo: int, hi: int, pairs: int, cfg: MatcherConfig) -> np.ndarray:
         """Make entries for angle indices lo..hi exist (computed ones kept) -> the spectrum array."""
-        spec = self.spectrum
-        if spec is not None and spec.shape[1] == pairs and self.first <= lo and hi < self.first + len(spec):
-            return spec
+        old = self.spectrum if self.spectrum is not None and self.spectrum.shape[1] == pairs else None
+        if old is not None and self.first <= lo and hi < self.first + len(old):
+            return old
         # Sized for every placement within the matcher's re-anchoring yaw (a match beyond it gets
         # a new window at its own yaw, k = 0), grown only for a larger request.
         reach = int(math.ceil(cfg.reanchor_yaw_deg / cfg.rotation_step_deg)) + cfg.rotation_steps
-        same = spec is not None and spec.shape[1] == pairs
-        first = min(lo, -reach, self.first if same else lo)
-        last = max(hi, reach, self.first + len(spec) - 1 if same and spec is not None else hi)
+        first, last = min(lo, -reach), max(hi, reach)
+        if old is not None:
+            first, last = min(first, self.first), max(last, self.first + len(old) - 1)
         grown = np.empty((last - first + 1, pairs, cfg.fft_px, cfg.fft_px), np.complex64)
         energy, done = np.empty(len(grown)), np.zeros(len(grown), bool)
-        if same and spec is not None:
+        if old is not None:
             at = self.first - first
-            grown[at:at + len(spec)], energy[at:at + len(spec)] = spec, self.energy
-            done[at:at + len(spec)] = self.done
+            grown[at:at + len(old)], energy[at:at + len(old)] = old, self.energy
+            done[at:at + len(old)] = self.done
         self.spectrum, self.energy, self.done, self.first = grown, energy, done, first
         return grown
 
@@ -487,7 +496,6 @@ class EmbeddedScan:
         self._masked: np.ndarray | None = None
         self._rotations = rotations if rotations is not None else RotationGrid()
         self._serial = next(_serials)
-        self._grid_mask: tuple[np.ndarray, float] | None = None
 
     def grid_side(self, k: int) -> RadarSide:
         """The radar half at phi = k * rotation_step_deg, g_frac = 0 (`radar_side(embedding,
@@ -507,11 +515,11 @@ class EmbeddedScan:
                 rotated_spectra(self._masked, np.array([(i + grid.first) * step]), zero, cfg,
                                 spec[i:i + 1], grid.energy[i:i + 1])
                 grid.done[i] = True
-        if self._grid_mask is None:
+        if grid.mask is None:
             mask = disc_mask(zero, cfg)
-            self._grid_mask = (_dft(mask), max(float(mask.sum()), 1.0))
+            grid.mask = (_dft(mask), max(float(mask.sum()), 1.0))
         sl = slice(i0, i0 + 2 * cfg.rotation_steps + 1)
-        return RadarSide(spec[sl], grid.energy[sl], *self._grid_mask)
+        return RadarSide(spec[sl], grid.energy[sl], *grid.mask)
 
     def side(self, phi: float, g_frac: tuple[float, float]) -> RadarSide:
         # Keyed to 1e-9 (m, rad): equal placements are those the matcher computes from equal poses.
@@ -547,9 +555,11 @@ class Matcher:
     def reach_m(self) -> float:
         """How far (m, per axis) a prediction may lie from the anchor: the window's margin around
         the correlation canvas (less a pixel for rounding), at most `reanchor_distance_m`."""
-        if self._map_side is None:
-            return 0.0
-        margin_px = (self._map_side.size - self.cfg.fft_px) // 2 - 1
+        return 0.0 if self._map_side is None else self._reach_of(self._map_side.size)
+
+    def _reach_of(self, size_px: int) -> float:
+        """`reach_m` of a window `size_px` wide."""
+        margin_px = (size_px - self.cfg.fft_px) // 2 - 1
         return min(self.cfg.reanchor_distance_m, margin_px * self.cfg.resolution_m)
 
     def needs_map(self, predicted: Pose2) -> bool:
@@ -561,9 +571,8 @@ class Matcher:
     def within_reach(self, anchor: Pose2, size_px: int, pose: Pose2) -> bool:
         """Whether a window of `size_px` centred at `anchor` serves radar pose `pose` (both map
         frame): within `reach_m`'s margin per axis and `reanchor_yaw_deg`."""
-        margin_px = (size_px - self.cfg.fft_px) // 2 - 1
         g = anchor.inverse() @ pose
-        return (max(abs(g.x), abs(g.y)) <= min(self.cfg.reanchor_distance_m, margin_px * self.cfg.resolution_m)
+        return (max(abs(g.x), abs(g.y)) <= self._reach_of(size_px)
                 and abs(math.degrees(g.yaw)) <= self.cfg.reanchor_yaw_deg)
 
     @property

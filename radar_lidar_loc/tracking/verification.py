@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -62,8 +63,9 @@ class VerificationConfig:
     window_px: int = 320
     # Windows of this width embedded once per map at anchors along its keyframes and used for
     # the places they serve (`tracking.window_embeddings`; 0 = off: every place fetches and
-    # embeds its own window). 384 px serve places up to (384 - 320) / 2 px = 16 m from an anchor
-    # with the context of a 320 px window centred on the place (docs/performance.md).
+    # embeds its own window). They are kept as their central window_px crops, which serve a place
+    # within the matcher's reach of the crop (15.5 m at 320 px), each pixel with the context of
+    # the wider window (docs/place_recognition.md).
     precomputed_px: int = 384
     ratio: float = 0.7
     min_confidence: float = 0.5
@@ -142,6 +144,18 @@ class Verdict:
         return f"no hypothesis verified (need confidence >= {self.need:.2f}): {places}"
 
 
+class _Match(NamedTuple):
+    """One place's match off the search edge: its confidence, the matched base pose and its
+    covariance, the matched radar pose, whether a precomputed window was matched in, the place."""
+
+    confidence: float
+    pose: Pose2
+    covariance: np.ndarray
+    radar_pose: Pose2
+    precomputed: bool
+    place: Pose2
+
+
 class HypothesisVerifier:
     """Checks global answers against the map with a `ScanMatcher` (module docstring)."""
 
@@ -186,13 +200,18 @@ class HypothesisVerifier:
 
     def verify(self, scan: PolarScan, gp, velocity=None, baseline: float = float("nan")) -> Verdict:
         """Check `gp`'s hypotheses on `scan` (taken at `velocity`, None = standing; `baseline`: the
-        track's running match confidence, nan = none) -> the verdict."""
+        track's running match confidence, nan = none) -> the verdict. The matcher is left without a
+        window (its anchor would be at the last place: the track fetches its own)."""
+        try:
+            return self._verify(scan, gp, velocity, baseline)
+        finally:
+            self.scan_matcher.clear()
+
+    def _verify(self, scan: PolarScan, gp, velocity, baseline: float) -> Verdict:
         sm, c = self.scan_matcher, self.cfg
         velocity = (0.0, 0.0, 0.0) if velocity is None else velocity
         need = c.bar(baseline)
-        # (confidence, base pose, covariance, matched radar pose, matched in a precomputed window,
-        # the hypothesis) of every match off the edge
-        matched = []
+        matched: list[_Match] = []
         notes = []
         # One scan: one BEV and one embedding for every place; each place's window is fetched at
         # the place itself, so every first match shares the radar side of the search too, and
@@ -211,51 +230,48 @@ class HypothesisVerifier:
                          + (" at edge" if match.at_edge else ""))
             if not match.at_edge:
                 side = sm.matcher.map_side
-                matched.append((match.confidence, pose, cov, match.pose, side is not None and side.precomputed, hyp))
-        matched.sort(key=lambda t: -t[0])
-        if not matched or matched[0][0] < need:
-            sm.clear()  # the anchor is at the last hypothesis: the track refetches its own
-            return Verdict(NONE_VERIFIED, need, tuple(notes), confidence=matched[0][0] if matched else float("nan"))
+                matched.append(_Match(match.confidence, pose, cov, match.pose,
+                                      side is not None and side.precomputed, hyp))
+        matched.sort(key=lambda t: -t.confidence)
+        if not matched or matched[0].confidence < need:
+            return Verdict(NONE_VERIFIED, need, tuple(notes), confidence=matched[0].confidence if matched else float("nan"))
         best = matched[0]
         # Rivals need not pass the bar themselves: a place elsewhere that fits nearly as well makes
         # the answer ambiguous either way (else raising the bar turns refusals into wrong answers).
-        rivals = [t for t in matched[1:] if t[1].distance(best[1]) > c.separation_m
-                  and t[0] >= c.ambiguity_ratio * best[0]]
+        rivals = [t for t in matched[1:] if t.pose.distance(best.pose) > c.separation_m
+                  and t.confidence >= c.ambiguity_ratio * best.confidence]
         if rivals and c.agreement_ratio > 0:
             # Places that match the matcher's disc about equally: the one whose strong returns lie on
             # the map clearly best out to agreement_radius_m is the answer (if it clears the bar).
             group = [best, *rivals]
             half = int(math.ceil(c.agreement_radius_m / sm.cfg.resolution_m))
             strong = strong_returns(sm.bev(scan, 2 * half, velocity), c.agreement_quantile)
-            agreement = [map_agreement(strong, sm.window(t[3], strong.shape[0]), c.agreement_tolerance_px)
+            agreement = [map_agreement(strong, sm.window(t.radar_pose, strong.shape[0]), c.agreement_tolerance_px)
                          for t in group]
-            notes.append("map agreement " + ", ".join(f"({t[1].x:.1f}, {t[1].y:.1f}) {a:.2f}"
+            notes.append("map agreement " + ", ".join(f"({t.pose.x:.1f}, {t.pose.y:.1f}) {a:.2f}"
                                                       for t, a in zip(group, agreement, strict=True)))
             k = int(np.argmax(agreement))
             best = group[k]
             rivals = [t for t, a in zip(group, agreement, strict=True)
-                      if t is not best and t[1].distance(best[1]) > c.separation_m
+                      if t is not best and t.pose.distance(best.pose) > c.separation_m
                       and a >= c.agreement_ratio * agreement[k]]
-            if best[0] < need:
-                sm.clear()
-                return Verdict(AGREEMENT_BELOW_BAR, need, tuple(notes), confidence=best[0])
+            if best.confidence < need:
+                return Verdict(AGREEMENT_BELOW_BAR, need, tuple(notes), confidence=best.confidence)
         if rivals:
-            sm.clear()
-            return Verdict(AMBIGUOUS, need, tuple(notes), confidence=best[0], rivals=len(rivals))
-        pose, cov = best[1], best[2]
-        if best[4]:
+            return Verdict(AMBIGUOUS, need, tuple(notes), confidence=best.confidence, rivals=len(rivals))
+        pose, cov = best.pose, best.covariance
+        if best.precomputed:
             # The precomputed windows rank the places; the answer's pose and covariance are the
             # match the verifier makes without them: in a window fetched at the place. Their
             # windows lie off the place and turned by up to 20 deg, and on the 11 real Oxford
             # scans the poses matched in them lay 0.26 m (median) from the truth against 0.14 m
             # in windows at the place (docs/place_recognition.md).
-            place = best[5]
+            place = best.place
             radar = place @ sm.base_to_radar
             sm.matcher.set_map(sm.window(radar, c.window_px or sm.cfg.anchor_px), radar)
             again, again_pose, again_cov = sm.match_at(embedded, place, refine=True, window_px=c.window_px or None,
                                                        snap=True)
             if not again.at_edge:
                 pose, cov = again_pose, again_cov
-        sm.clear()  # the anchor is at the last hypothesis: the track refetches its own
         cov = cov + np.diag([0.25, 0.25, math.radians(1.0) ** 2])
-        return Verdict(VERIFIED, need, tuple(notes), pose, cov, best[0])
+        return Verdict(VERIFIED, need, tuple(notes), pose, cov, best.confidence)

@@ -86,10 +86,9 @@ class WindowEmbeddings:
             if m.within_reach(anchor, self.size_px, radar_pose):
                 hwc = np.asarray(self.window(int(k)), dtype=np.float32)
                 self.used += 1
-                if hwc.shape[-1] == 1:
-                    plane = np.ascontiguousarray(hwc[..., 0])
-                    return MapSide(plane, plane * plane, precomputed=True), anchor
-                return MapSide(hwc, np.einsum("ijc,ijc->ij", hwc, hwc), precomputed=True), anchor
+                if hwc.shape[-1] == 1:  # one channel: a plane, as `channels_last` gives it
+                    hwc = np.ascontiguousarray(hwc[..., 0])
+                return MapSide.of_channels_last(hwc, precomputed=True), anchor
         return None
 
     def window(self, k: int) -> np.ndarray:
