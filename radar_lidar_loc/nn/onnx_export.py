@@ -36,7 +36,7 @@ def export_unet(unet, example: torch.Tensor, path: str | Path, info: dict[str, A
 
 
 def export_weights(weights: str | Path, out: str | Path | None = None) -> Path:
-    """The ONNX twin of a tracking or place-recognition weights file (default: beside it)."""
+    """The ONNX twin of a tracking, place-recognition or joint-head weights file (default: beside it)."""
     weights = Path(weights)
     _, meta = load_weights(weights)
     info: dict[str, Any] = {"source_sha256_16": weights_hash(weights), "source_name": weights.name, "meta": meta}
@@ -49,6 +49,16 @@ def export_weights(weights: str | Path, out: str | Path | None = None) -> Path:
         cfg = pr_net.config
         info["kind"] = "place_recognition"
         return export_unet(pr_net.unet, torch.zeros(1, 1, cfg.rings, cfg.sectors), out or onnx_twin(weights), info)
+    if meta.get("architecture") == "JointPlaceHead":
+        from radar_lidar_loc.nn.joint_head import JointPlaceHead
+        from radar_lidar_loc.nn.weights import load_into
+
+        head = JointPlaceHead.from_meta(meta)
+        load_into(head, weights)
+        hc = head.config
+        info["kind"] = "joint_place_recognition"
+        return export_unet(head.unet, torch.zeros(1, hc.unet_channels, hc.rings, hc.sectors), out or onnx_twin(weights),
+                           info)
     if "spec" in meta:
         from radar_lidar_loc.nn.tracking_net import load_tracking_net
 

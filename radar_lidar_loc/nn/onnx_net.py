@@ -9,7 +9,7 @@ tensor (docs/performance.md, "Memory"), and OpenCV ran these U-Nets ~5 % faster 
 ~10 % faster than ONNX Runtime on the 2-core machine. torch stays for training.
 
 The twin carries, in the ONNX model's metadata under `META_KEY`, a JSON object: `kind`
-("tracking" or "place_recognition"), `source_sha256_16` (`nn.weights.weights_hash` of the `.pt`
+("tracking", "place_recognition" or "joint_place_recognition"), `source_sha256_16` (`nn.weights.weights_hash` of the `.pt`
 it was exported from), `meta` (that file's meta: architecture, training record) and, for tracking,
 `temperature` (the matcher's softmax temperature, a parameter of the net outside the U-Net).
 """
@@ -40,8 +40,8 @@ class OnnxNet:
     Args:
         weights: a `.pt` weights file (its `.onnx` twin is run, after checking that it was exported
             from this very file) or an `.onnx` file.
-        kind: "tracking" or "place_recognition": a twin of the other network is refused (None:
-            either).
+        kind: "tracking", "place_recognition" or "joint_place_recognition": a twin of another
+            network is refused (None: any of them).
     Attributes: meta (the `.pt`'s meta), info (the whole metadata object), path (the `.onnx`),
     source_hash (the `.pt`'s content hash the twin records).
     """
@@ -64,7 +64,7 @@ class OnnxNet:
             info: Any = json.loads(raw) if raw else None
         except (BadWeightsError, ValueError) as exc:
             raise BadWeightsError(f"network file {path} is corrupt or not an ONNX model ({exc}): {hint}") from None
-        wanted = (kind,) if kind else ("tracking", "place_recognition")
+        wanted = (kind,) if kind else ("tracking", "place_recognition", "joint_place_recognition")
         if not isinstance(info, dict) or info.get("kind") not in wanted or not isinstance(info.get("meta"), dict):
             what = f"{kind} network" if kind else "network"
             raise BadWeightsError(f"network file {path} is not a radar_lidar_loc {what} (its metadata "
@@ -86,6 +86,6 @@ class OnnxNet:
         self.source_hash = str(info.get("source_sha256_16", ""))
 
     def run(self, images: np.ndarray) -> np.ndarray:
-        """(N, 1, H, W) float32 images -> (N, C, H, W) float32 outputs."""
+        """(N, C_in, H, W) float32 images -> (N, C, H, W) float32 outputs."""
         self._net.setInput(np.ascontiguousarray(images, dtype=np.float32))
         return self._net.forward()

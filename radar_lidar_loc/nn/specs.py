@@ -35,6 +35,42 @@ class PlaceRecognitionNetConfig:
     descriptor_size: int = DESCRIPTOR_SIZE
 
 
+@dataclass(frozen=True)
+class JointHeadConfig:
+    """Architecture of the joint place-recognition head (`nn.joint_head`): the tracking net's
+    `in_channels`-channel embedding resampled to rings x sectors out to `max_range_m` (the tracking
+    matcher's scored disc, 112 px at 0.5 m), `supersample`^2 samples per cell
+    (`place_recognition.polar_features`), a small circular U-Net to one channel, and the |FFT2|
+    descriptor of `descriptor_size`^2 values. `image_channel`: the tracking net's input image (the
+    radar BEV or the map window), resampled the same way, enters as one more channel."""
+
+    in_channels: int = 4
+    rings: int = 40
+    sectors: int = 120
+    max_range_m: float = 56.0
+    supersample: int = 4
+    base_channels: int = 8
+    levels: int = 2
+    descriptor_size: int = DESCRIPTOR_SIZE
+    image_channel: bool = False
+
+    @property
+    def unet_channels(self) -> int:
+        """Channels the head's U-Net takes: the embedding's, and the image's when it has one."""
+        return self.in_channels + int(self.image_channel)
+
+
+def joint_head_config(meta: dict) -> JointHeadConfig:
+    """The architecture a joint head's weights file records (`BadWeightsError` if none)."""
+    if meta.get("architecture") != "JointPlaceHead" or not isinstance(meta.get("config"), dict):
+        raise BadWeightsError("weights are not a JointPlaceHead (meta 'architecture' differs): pass the joint "
+                              "place-recognition head's weights file")
+    try:
+        return JointHeadConfig(**meta["config"])
+    except TypeError as exc:
+        raise BadWeightsError(f"joint head weights have an unknown config: {exc}") from exc
+
+
 def place_recognition_config(meta: dict) -> PlaceRecognitionNetConfig:
     """The architecture a place-recognition weights file's meta records (`BadWeightsError` if none)."""
     if meta.get("architecture") != "PlaceRecognitionNet" or not isinstance(meta.get("config"), dict):

@@ -12,7 +12,9 @@ matcher's per-scan buffers land on fresh pages (~970 page faults a scan), which 
 median and 17 ms of the p95 (docs/performance.md). Verification: 12 scans spread over the drive,
 the place-recognition answer (top 15 places) checked by the tracker's verifier, its precomputed
 map windows set up first as the nodes do at start-up (`HypothesisVerifier.prepare`, timed apart:
-the embedding of every window the first time, reading the map store's cache after).
+the embedding of every window the first time, reading the map store's cache after), and once
+more with every place's window fetched and embedded (`precomputed_px` 0: what the tracker fed by
+`map_server` runs, its `/map/local` having no keyframes).
 """
 
 from __future__ import annotations
@@ -99,5 +101,18 @@ def register(bench, timeit) -> None:
         places = len(verifier.hypotheses(gp))
         out[f"verification of a global answer ({places} places)"] = _stats(
             ms, verified=f"{verified} of {len(ms)}", right_within_3m=right)
+        if any(f.name == "precomputed_px" for f in dataclasses.fields(cfg.verification)):
+            # The tracker fed by map_server verifies on `/map/local`, which has no keyframes: every
+            # place's window is fetched and embedded (the precomputed windows need the map store).
+            fetched = make_verifier(store, dataclasses.replace(
+                cfg, verification=dataclasses.replace(cfg.verification, precomputed_px=0)), ext)
+            ms, verified = [], 0
+            for f in queries:
+                gp = gl.localize(f.scan, ext)
+                t0 = time.perf_counter()
+                verified += int(fetched.verify(f.scan, gp).accepted)
+                ms.append((time.perf_counter() - t0) * 1e3)
+            out[f"verification of a global answer ({places} places), windows fetched (the tracker as shipped)"] = \
+                _stats(ms, verified=f"{verified} of {len(ms)}")
         set_threads()
         return out

@@ -1,0 +1,436 @@
+"""One network for both jobs (issue 18, item 5): the joint place-recognition head, trained and
+measured against the separate place-recognition network.
+
+The tracking net (`nn.tracking_net`, the shipped weights, frozen) embeds radar BEVs and map
+windows for the matcher. The joint head (`nn.joint_head`) describes places from that same
+embedding, so global localization needs one network: the scan's embedding the verification
+matches with also gives its descriptor, and the map's keyframes are described from the windows
+the matcher fetches (`place_recognition.joint_model`). Since the tracking net is not changed,
+tracking is unchanged by construction; what this module measures is place recognition.
+
+Samples (per training world: the simulator's `SampleGenerator` for radar, a map store built by
+`rll build-map` from a drive of that world for the lidar side, as `rll train tracking
+--map-store` uses them): places every `place_spacing_m` along the mapping drive's keyframes,
+each an anchor pose near a keyframe and a positive pose within `positive_radius_m` of it (yaw
+jitter, a share driving the other way); per pose the radar scan of another day (at a random
+speed; its BEV de-skewed with a slightly wrong velocity for a share of them, raw as the global
+localizer sees it without odometry for the rest) and the map window there (`binary_window`, the
+matcher's), both embedded by the tracking net and resampled to rings x sectors
+(`polar_features`). Features are cached per world (NPZ), so epochs run only the head.
+
+Loss and batches: the place-recognition trainer's (`training.place_recognition`: the triplet loss
+over the 8 radar/lidar combinations, in-batch hardest negatives, batches from two routes).
+
+Comparison (`compare`): on a map store and a query drive (held-out seeds >= 1000, or the real
+Oxford sample), Recall@1 at 3 m of radar queries against the map's keyframes with the separate
+network (`GlobalLocalizer`, as shipped) and with the joint head (keyframe windows embedded by the
+tracking net), and, every `verify_every`-th query, the verified answer of each (the same
+`HypothesisVerifier` checks the top candidates of either).
+
+    python -m radar_lidar_loc.training.joint_place_recognition train --world urban:1=MAP ... \\
+        --val-world urban:900=MAP ... --out HEAD.pt
+    python -m radar_lidar_loc.training.joint_place_recognition compare --map MAP --query SESSION \\
+        --head HEAD.pt [--verify-every 16] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from radar_lidar_loc.errors import BadInputError, RllError
+from radar_lidar_loc.geometry import Pose2
+from radar_lidar_loc.nn.specs import JointHeadConfig
+from radar_lidar_loc.training.place_recognition import (
+    PlaceSamples,
+    make_batches,
+    mine_negatives,
+    recall_at_1,
+    triplet_loss_all_combinations,
+)
+
+RESOLUTION_M = 0.5     # the tracking matcher's pixel (its default MatcherConfig)
+IMAGE_PX = 256         # radar BEV and keyframe window side: the matcher's radar_px
+
+
+@dataclass
+class JointSampleConfig:
+    """How places are drawn along a map store's keyframes (m, deg; module docstring)."""
+
+    place_spacing_m: float = 4.0
+    route_length_m: float = 150.0       # consecutive places form a route (batches mine negatives in two)
+    anchor_lateral_m: float = 0.3       # anchor jitter about the keyframe (sigma)
+    anchor_yaw_deg: float = 2.0
+    positive_radius_m: float = 1.5
+    positive_yaw_deg: float = 10.0
+    reverse_fraction: float = 0.2
+    negative_min_m: float = 5.0
+    max_speed_mps: float = 12.0
+    deskew_fraction: float = 0.5        # radar BEVs de-skewed (with odometry); the rest raw
+
+
+@dataclass
+class JointTrainConfig:
+    """The head's training recipe (recorded in the weights' meta)."""
+
+    epochs: int = 30
+    batch_places: int = 16
+    routes_per_batch: int = 2
+    lr: float = 2e-3
+    lr_decay: float = 0.93
+    margin: float = 0.5
+    hard_negative_fraction: float = 1.0
+    seed: int = 0
+    samples: JointSampleConfig = field(default_factory=JointSampleConfig)
+
+
+def _embedder():
+    from radar_lidar_loc.nn.onnx_net import OnnxNet
+    from radar_lidar_loc.nn.specs import DEFAULT_TRACKING_WEIGHTS
+    from radar_lidar_loc.tracking.matcher import LearnedEmbedder
+
+    return LearnedEmbedder(OnnxNet(DEFAULT_TRACKING_WEIGHTS, "tracking"))
+
+
+def _doppler_beta() -> float:
+    from radar_lidar_loc.nn.onnx_net import OnnxNet
+    from radar_lidar_loc.nn.specs import DEFAULT_TRACKING_WEIGHTS, training_doppler_beta
+
+    return training_doppler_beta(OnnxNet(DEFAULT_TRACKING_WEIGHTS, "tracking").meta)
+
+
+def _offset(pose: np.ndarray, forward: float, left: float, dyaw: float) -> np.ndarray:
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return np.array([pose[0] + c * forward - s * left, pose[1] + s * forward + c * left,
+                     math.remainder(pose[2] + dyaw, 2 * math.pi)])
+
+
+def generate_places(preset: str, seed: int, store_dir: str | Path, cfg: JointSampleConfig, world_id: int,
+                    head_cfg: JointHeadConfig = JointHeadConfig(), progress: bool = True) -> PlaceSamples:
+    """Places of one world (module docstring): radar and lidar (N, 2, C, rings, sectors) float16
+    features on `head_cfg`'s polar grid (C: its U-Net's channels)."""
+    from tqdm import tqdm
+
+    from radar_lidar_loc.mapping.store import MapStore
+    from radar_lidar_loc.place_recognition.polar_features import polar_features
+    from radar_lidar_loc.sim.samples import SampleGenerator
+    from radar_lidar_loc.tracking.bev import radar_bev
+    from radar_lidar_loc.training.tracking import BuiltMapSampler
+
+    if seed >= 1000:
+        raise BadInputError(f"seed {seed} is an evaluation seed (>= 1000): never train on it")
+    hc = head_cfg
+    gen = SampleGenerator(preset, seed)
+    sampler = BuiltMapSampler(gen, MapStore(store_dir))
+    emb, beta = _embedder(), _doppler_beta()
+    rng = np.random.default_rng([seed, 5151, world_id])
+    kf = sampler._poses
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(kf[:, :2], axis=0).T))])
+    idx = np.unique(np.searchsorted(arc, np.arange(0.0, arc[-1], cfg.place_spacing_m)).clip(0, len(kf) - 1))
+
+    def features(image: np.ndarray, kind: str) -> np.ndarray:
+        e = emb.embed(image, kind)
+        if hc.image_channel:
+            e = np.concatenate([e, image[None]])
+        return polar_features(e, RESOLUTION_M, hc.rings, hc.sectors, hc.max_range_m, hc.supersample)
+
+    n = len(idx)
+    shape = (n, 2, hc.unet_channels, hc.rings, hc.sectors)
+    radar, lidar = np.zeros(shape, np.float16), np.zeros(shape, np.float16)
+    poses = np.zeros((n, 2, 3))
+    for i, k in enumerate(tqdm(idx, desc=f"{preset} {seed} places", file=sys.stderr, disable=not progress)):
+        a = _offset(kf[k], 0.0, rng.normal(0, cfg.anchor_lateral_m), math.radians(rng.normal(0, cfg.anchor_yaw_deg)))
+        r, th = cfg.positive_radius_m * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
+        dyaw = math.radians(rng.normal(0, cfg.positive_yaw_deg)) + (math.pi if rng.uniform() < cfg.reverse_fraction
+                                                                    else 0.0)
+        poses[i] = (a, _offset(a, r * math.cos(th), r * math.sin(th), dyaw))
+        for j in range(2):
+            base = Pose2.from_array(poses[i, j])
+            speed = rng.uniform(0.0, cfg.max_speed_mps)
+            velocity = (speed, 0.0, rng.normal(0.0, 0.1) * min(1.0, speed / 3.0))
+            scan = gen.radar_scan(base, velocity, day=1 + int(rng.integers(1000)), rng=rng)
+            if rng.uniform() < cfg.deskew_fraction:
+                est = (velocity[0] + rng.normal(0, 0.3), rng.normal(0, 0.1), velocity[2] + rng.normal(0, 0.01))
+                bev = radar_bev(scan, RESOLUTION_M, IMAGE_PX, est, beta)
+            else:
+                bev = radar_bev(scan, RESOLUTION_M, IMAGE_PX)
+            radar[i, j] = features(bev, "radar")
+            lidar[i, j] = features(sampler.map_window(base @ gen.base_to_radar, IMAGE_PX, RESOLUTION_M), "map")
+    route = world_id * 1000 + (arc[idx] // cfg.route_length_m).astype(np.int64)
+    return PlaceSamples(poses, radar, lidar, np.full(n, world_id, np.int64), route)
+
+
+def world_places(entries: list[str], cfg: JointSampleConfig, head_cfg: JointHeadConfig, cache: Path,
+                 first_id: int = 0, progress: bool = True) -> PlaceSamples:
+    """Places of the worlds "PRESET:SEED=MAP_DIR", read from or written to `cache`/PRESET_SEED.npz
+    (one cache per polar grid and channel layout: the caller names it)."""
+    from radar_lidar_loc.training.tracking import parse_map_stores
+
+    parts = []
+    cache.mkdir(parents=True, exist_ok=True)
+    for wid, ((preset, seed), store) in enumerate(parse_map_stores(entries).items(), start=first_id):
+        path = cache / f"{preset}_{seed}.npz"
+        if not path.is_file():
+            generate_places(preset, seed, store, cfg, wid, head_cfg, progress).save(path)
+        part = PlaceSamples.load(path)
+        if part.radar.shape[2] != head_cfg.unet_channels:
+            raise BadInputError(f"cached places {path} have {part.radar.shape[2]} channels, the head takes "
+                                f"{head_cfg.unet_channels}: pass another --cache")
+        parts.append(part)
+    return PlaceSamples.concat(parts)
+
+
+def describe(head, features: np.ndarray, batch: int = 256) -> np.ndarray:
+    """(N, C, R, S) features -> (N, D) descriptors with the torch head (eval mode, no grad)."""
+    import torch
+
+    head.eval()
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(features), batch):
+            out.append(head(torch.from_numpy(features[i:i + batch].astype(np.float32)))[1].numpy())
+    return np.concatenate(out)
+
+
+def validate(head, val: PlaceSamples) -> dict[str, float]:
+    """Recall@1 (3 m) on validation places: database = anchors, queries = positives."""
+    la, lp = describe(head, val.lidar[:, 0]), describe(head, val.lidar[:, 1])
+    ra, rp = describe(head, val.radar[:, 0]), describe(head, val.radar[:, 1])
+    a_xy, p_xy, w = val.poses[:, 0, :2], val.poses[:, 1, :2], val.world
+    return {"R2L": recall_at_1(la, a_xy, rp, p_xy, w, w), "L2L": recall_at_1(la, a_xy, lp, p_xy, w, w),
+            "R2R": recall_at_1(ra, a_xy, rp, p_xy, w, w)}
+
+
+def train(cfg: JointTrainConfig, train_set: PlaceSamples, val_set: PlaceSamples, head_cfg: JointHeadConfig,
+          log=print):
+    """Train a `JointPlaceHead` of `head_cfg` (its polar grid the samples'); returns (the head of
+    the best validation R2L epoch, history)."""
+    import copy
+
+    import torch
+
+    from radar_lidar_loc.nn.joint_head import JointPlaceHead
+
+    torch.manual_seed(cfg.seed)
+    head = JointPlaceHead(head_cfg)
+    sectors = head.config.sectors
+    opt = torch.optim.Adam(head.parameters(), lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
+    history: dict = {"epoch_loss": [], "val": [], "epoch_s": []}
+    best, best_r2l = copy.deepcopy(head), -1.0
+    for epoch in range(cfg.epochs):
+        t0 = time.perf_counter()
+        head.train()
+        rng = np.random.default_rng([cfg.seed, epoch])
+        losses = []
+        for idx in make_batches(train_set, cfg, rng):
+            b = len(idx)
+            feats = np.stack([train_set.radar[idx], train_set.lidar[idx]], axis=2).astype(np.float32)
+            # A random yaw per image (a circular shift along sectors) as augmentation.
+            shifts = rng.integers(0, sectors, size=feats.shape[:3])
+            for i, j, m in np.ndindex(*feats.shape[:3]):
+                feats[i, j, m] = np.roll(feats[i, j, m], shifts[i, j, m], axis=-1)
+            _, desc = head(torch.from_numpy(feats.reshape(-1, *feats.shape[3:])))
+            desc = desc.reshape(b, 2, 2, -1)
+            anchor, positive = desc[:, 0], desc[:, 1]
+            cands = desc.reshape(b * 2, 2, -1)
+            neg = mine_negatives(anchor, cands, train_set.poses[idx, 0, :2], train_set.world[idx],
+                                 train_set.poses[idx, :, :2].reshape(b * 2, 2), np.repeat(train_set.world[idx], 2),
+                                 cfg.samples.negative_min_m, cfg.hard_negative_fraction, rng)
+            loss, _ = triplet_loss_all_combinations(anchor, positive, cands[neg], cfg.margin)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            losses.append(float(loss.detach()))
+        sched.step()
+        val = validate(head, val_set)
+        history["epoch_loss"].append(float(np.mean(losses)))
+        history["val"].append(val)
+        history["epoch_s"].append(time.perf_counter() - t0)
+        if val["R2L"] > best_r2l:
+            best, best_r2l = copy.deepcopy(head), val["R2L"]
+        log(f"epoch {epoch + 1}: loss {history['epoch_loss'][-1]:.4f}  val Recall@1 R2L {val['R2L']:.1f}%  "
+            f"L2L {val['L2L']:.1f}%  R2R {val['R2R']:.1f}%  ({history['epoch_s'][-1]:.0f} s)")
+    history["best_epoch"] = 1 + int(np.argmax([v["R2L"] for v in history["val"]]))
+    return best.eval(), history
+
+
+# ----------------------------------------------------------------------------------- comparison
+
+
+def compare(map_dir: Path, query_dir: Path, head_weights: Path, verify_every: int = 16,
+            threshold_m: float = 3.0, progress: bool = True) -> dict:
+    """Recall@1 of the separate network and of the joint head on one map and query drive
+    (module docstring) -> figures per method: R2L, the verified rows, per-query times (ms)."""
+    from scipy.spatial import cKDTree
+    from tqdm import tqdm
+
+    from radar_lidar_loc.datasets.session import Session
+    from radar_lidar_loc.mapping.store import MapStore
+    from radar_lidar_loc.place_recognition.descriptors import estimate_yaw
+    from radar_lidar_loc.place_recognition.joint_model import JointHeadModel
+    from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer, GlobalPose, confidence_test
+    from radar_lidar_loc.tracking.bev import radar_bev
+    from radar_lidar_loc.tracking.localizer import LocalizerConfig, make_verifier
+    from radar_lidar_loc.tracking.map_window import MapWindowConfig, binary_window
+
+    store, session = MapStore(map_dir), Session(query_dir)
+    b2r = session.info.base_to_radar
+    r2b = b2r.inverse()
+    embedder = _embedder()
+    verifier = make_verifier(store, LocalizerConfig(), b2r, embedder) if verify_every else None
+    gl = GlobalLocalizer(store, None, verifier=verifier)
+    verifier.prepare(embed=True) if verifier is not None else None
+    joint = JointHeadModel(head_weights)
+    kd = store.keyframe_data()
+    wc = MapWindowConfig()
+    t0 = time.perf_counter()
+    kf_radar = [Pose2.from_array(p) @ b2r for p in kd.poses]
+    with_image = joint.config.image_channel
+    feats = []
+    for p in tqdm(kf_radar, desc="keyframe windows", file=sys.stderr, disable=not progress):
+        window = binary_window(store, p, IMAGE_PX, RESOLUTION_M, wc.supersample, wc.threshold)
+        feats.append(joint.features(embedder.embed(window, "map"), RESOLUTION_M, window if with_image else None))
+    db_emb, db_desc = joint.describe_features(np.stack(feats))
+    db_s = time.perf_counter() - t0
+    db_xy = kd.poses[:, :2]
+    tree = cKDTree(db_xy)
+    cfg = gl.config
+    rows: dict = {m: {"hits": 0, "ms": [], "v_hits": 0, "v_answered": 0, "v_ms": []} for m in ("separate", "joint")}
+    n = nv = 0
+    for i, frame in enumerate(tqdm(session.radar_frames(), total=len(session), desc="radar queries", file=sys.stderr,
+                                   disable=not progress)):
+        if frame.gt is None:
+            continue
+        truth = frame.gt @ b2r
+        if tree.query((truth.x, truth.y))[0] > threshold_m:
+            continue
+        n += 1
+        t = time.perf_counter()
+        gp_sep = gl.localize_image(gl.model.radar_image(frame.scan), b2r)
+        rows["separate"]["ms"].append((time.perf_counter() - t) * 1e3)
+        t = time.perf_counter()
+        bev = radar_bev(frame.scan, RESOLUTION_M, IMAGE_PX)
+        q_embedding = embedder.embed(bev, "radar")
+        t_net = time.perf_counter()
+        q_emb, q_desc = joint.describe([q_embedding], RESOLUTION_M, [bev] if with_image else None)
+        dist = np.linalg.norm(db_desc - q_desc[0], axis=1)
+        order = np.argsort(dist)[:cfg.top_k]
+        cands = []
+        for k in order:
+            rel_yaw, _ = estimate_yaw(q_emb[0], db_emb[k])
+            cands.append((int(kd.ids[k]), float(dist[k]), kf_radar[k] @ Pose2(0.0, 0.0, rel_yaw) @ r2b))
+        confident, cov, detail = confidence_test(dist[order], db_xy[order], cfg, cfg.max_ratio)
+        gp_joint = GlobalPose(cands[0][2], cov, float(dist[order[0]]), confident, detail, tuple(cands))
+        done = time.perf_counter()
+        rows["joint"]["ms"].append((done - t) * 1e3)
+        rows["joint"].setdefault("head_ms", []).append((done - t_net) * 1e3)
+        for name, gp in (("separate", gp_sep), ("joint", gp_joint)):
+            rows[name]["hits"] += int(gp.pose.distance(frame.gt) <= threshold_m)
+        if verifier is not None and i % verify_every == 0:
+            nv += 1
+            for name, gp in (("separate", gp_sep), ("joint", gp_joint)):
+                t = time.perf_counter()
+                ans = gl.verify(frame.scan, gp, b2r)
+                rows[name]["v_ms"].append((time.perf_counter() - t) * 1e3)
+                if ans.confident:
+                    rows[name]["v_answered"] += 1
+                    rows[name]["v_hits"] += int(ans.pose.distance(frame.gt) <= threshold_m)
+    if n == 0:
+        raise BadInputError(f"query drive {query_dir} has no radar scan within {threshold_m} m of a keyframe")
+    out: dict = {"map": str(map_dir), "query": str(query_dir), "head": str(head_weights), "queries": n,
+                 "verified_queries": nv, "keyframes": len(db_xy), "joint_database_s": round(db_s, 2), "methods": {}}
+    for name, r in rows.items():
+        m = {"R2L": round(100.0 * r["hits"] / n, 2), "descriptor_ms_median": round(float(np.median(r["ms"])), 2)}
+        if "head_ms" in r:
+            m["head_ms_median"] = round(float(np.median(r["head_ms"])), 2)
+        if nv:
+            m.update({"R2L_verified": round(100.0 * r["v_hits"] / nv, 2),
+                      "answered_pct": round(100.0 * r["v_answered"] / nv, 2),
+                      "verify_ms_median": round(float(np.median(r["v_ms"])), 1)})
+        out["methods"][name] = m
+    return out
+
+
+# ----------------------------------------------------------------------------------- command line
+
+
+def _train_main(args) -> int:
+    import torch
+    import yaml
+
+    from radar_lidar_loc.nn.weights import WEIGHTS_DIR, save_weights, set_threads, weights_hash
+    from radar_lidar_loc.provenance import git_commit
+
+    set_threads()
+    cfg = JointTrainConfig(epochs=args.epochs, lr=args.lr, seed=args.seed)
+    t0 = time.perf_counter()
+    head_cfg = JointHeadConfig(base_channels=args.base_channels, levels=args.levels, image_channel=args.image_channel)
+    tr = world_places(args.world, cfg.samples, head_cfg, Path(args.cache))
+    val = world_places(args.val_world, cfg.samples, head_cfg, Path(args.cache), first_id=len(args.world))
+    sample_s = time.perf_counter() - t0
+    print(f"{len(tr)} training places, {len(val)} validation places ({sample_s:.0f} s)")
+    head, history = train(cfg, tr, val, head_cfg)
+    record = {"command": "python -m radar_lidar_loc.training.joint_place_recognition " + " ".join(sys.argv[1:]),
+              "git_commit": git_commit(), "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+              "train_worlds": list(args.world), "validation_worlds": list(args.val_world),
+              "evaluation_seeds": "1000 and above (never used in training)", "config": asdict(cfg),
+              "tracking_weights_sha256_16": weights_hash(WEIGHTS_DIR / "tracking.pt"),
+              "places": {"train": len(tr), "validation": len(val)}, "sample_seconds": round(sample_s, 1),
+              "torch_threads": torch.get_num_threads(),
+              "history": history}
+    save_weights(head.state_dict(), args.out, {**head.meta(), "record": yaml.safe_dump(record, sort_keys=False)})
+    Path(args.out).with_suffix(".yaml").write_text(yaml.safe_dump(record, sort_keys=False))
+    print(f"best epoch {history['best_epoch']}: wrote {args.out}")
+    return 0
+
+
+def _compare_main(args) -> int:
+    import json
+
+    result = compare(Path(args.map), Path(args.query), Path(args.head), args.verify_every)
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.json:
+        Path(args.json).write_text(text + "\n")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m radar_lidar_loc.training.joint_place_recognition",
+                                description="train the joint place-recognition head, or compare it with the "
+                                            "separate network")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("train")
+    t.add_argument("--world", action="append", required=True, help="PRESET:SEED=MAP_DIR of a training world")
+    t.add_argument("--val-world", action="append", required=True, help="PRESET:SEED=MAP_DIR of a validation world")
+    t.add_argument("--out", required=True)
+    t.add_argument("--cache", default="runs/joint_places")
+    t.add_argument("--epochs", type=int, default=JointTrainConfig.epochs)
+    t.add_argument("--lr", type=float, default=JointTrainConfig.lr)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--base-channels", type=int, default=JointHeadConfig.base_channels, help="the head U-Net's width")
+    t.add_argument("--levels", type=int, default=JointHeadConfig.levels, help="the head U-Net's resolution levels")
+    t.add_argument("--image-channel", action="store_true", help="the embedded image as one more channel")
+    c = sub.add_parser("compare")
+    c.add_argument("--map", required=True)
+    c.add_argument("--query", required=True, help="a query session (held-out seeds >= 1000 or the real sample)")
+    c.add_argument("--head", required=True)
+    c.add_argument("--verify-every", type=int, default=16)
+    c.add_argument("--json", default="")
+    args = p.parse_args(argv)
+    try:
+        return _train_main(args) if args.cmd == "train" else _compare_main(args)
+    except RllError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
