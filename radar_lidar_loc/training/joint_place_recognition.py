@@ -98,13 +98,6 @@ def _embedder():
     return LearnedEmbedder(OnnxNet(DEFAULT_TRACKING_WEIGHTS, "tracking"))
 
 
-def _doppler_beta() -> float:
-    from radar_lidar_loc.nn.onnx_net import OnnxNet
-    from radar_lidar_loc.nn.specs import DEFAULT_TRACKING_WEIGHTS, training_doppler_beta
-
-    return training_doppler_beta(OnnxNet(DEFAULT_TRACKING_WEIGHTS, "tracking").meta)
-
-
 def _offset(pose: np.ndarray, forward: float, left: float, dyaw: float) -> np.ndarray:
     c, s = math.cos(pose[2]), math.sin(pose[2])
     return np.array([pose[0] + c * forward - s * left, pose[1] + s * forward + c * left,
@@ -118,6 +111,7 @@ def generate_places(preset: str, seed: int, store_dir: str | Path, cfg: JointSam
     from tqdm import tqdm
 
     from radar_lidar_loc.mapping.store import MapStore
+    from radar_lidar_loc.nn.specs import training_doppler_beta
     from radar_lidar_loc.place_recognition.polar_features import polar_features
     from radar_lidar_loc.sim.samples import SampleGenerator
     from radar_lidar_loc.tracking.bev import radar_bev
@@ -127,10 +121,12 @@ def generate_places(preset: str, seed: int, store_dir: str | Path, cfg: JointSam
         raise BadInputError(f"seed {seed} is an evaluation seed (>= 1000): never train on it")
     hc = head_cfg
     gen = SampleGenerator(preset, seed)
-    sampler = BuiltMapSampler(gen, MapStore(store_dir))
-    emb, beta = _embedder(), _doppler_beta()
+    store = MapStore(store_dir)
+    sampler = BuiltMapSampler(gen, store)
+    emb = _embedder()
+    beta = training_doppler_beta(emb.net.meta)  # the Doppler shift undone as the tracker undoes it
     rng = np.random.default_rng([seed, 5151, world_id])
-    kf = sampler._poses
+    kf = store.keyframe_data().poses  # (K, 3) base_link, in drive order
     arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(kf[:, :2], axis=0).T))])
     idx = np.unique(np.searchsorted(arc, np.arange(0.0, arc[-1], cfg.place_spacing_m)).clip(0, len(kf) - 1))
 
@@ -286,7 +282,8 @@ def compare(map_dir: Path, query_dir: Path, head_weights: Path, verify_every: in
     embedder = _embedder()
     verifier = make_verifier(store, LocalizerConfig(), b2r, embedder) if verify_every else None
     gl = GlobalLocalizer(store, None, verifier=verifier)
-    verifier.prepare(embed=True) if verifier is not None else None
+    if verifier is not None:
+        verifier.prepare(embed=True)  # the precomputed windows, as the global_localizer node sets them up
     joint = JointHeadModel(head_weights)
     kd = store.keyframe_data()
     wc = MapWindowConfig()
@@ -303,6 +300,9 @@ def compare(map_dir: Path, query_dir: Path, head_weights: Path, verify_every: in
     tree = cKDTree(db_xy)
     cfg = gl.config
     rows: dict = {m: {"hits": 0, "ms": [], "v_hits": 0, "v_answered": 0, "v_ms": []} for m in ("separate", "joint")}
+    # The joint answer after the tracking pass (features, head, descriptor, search, the top-k's
+    # yaws): what it adds where the verification embeds the scan anyway.
+    head_ms: list[float] = []
     n = nv = 0
     for i, frame in enumerate(tqdm(session.radar_frames(), total=len(session), desc="radar queries", file=sys.stderr,
                                    disable=not progress)):
@@ -330,7 +330,7 @@ def compare(map_dir: Path, query_dir: Path, head_weights: Path, verify_every: in
         gp_joint = GlobalPose(cands[0][2], cov, float(dist[order[0]]), confident, detail, tuple(cands))
         done = time.perf_counter()
         rows["joint"]["ms"].append((done - t) * 1e3)
-        rows["joint"].setdefault("head_ms", []).append((done - t_net) * 1e3)
+        head_ms.append((done - t_net) * 1e3)
         for name, gp in (("separate", gp_sep), ("joint", gp_joint)):
             rows[name]["hits"] += int(gp.pose.distance(frame.gt) <= threshold_m)
         if verifier is not None and i % verify_every == 0:
@@ -348,8 +348,8 @@ def compare(map_dir: Path, query_dir: Path, head_weights: Path, verify_every: in
                  "verified_queries": nv, "keyframes": len(db_xy), "joint_database_s": round(db_s, 2), "methods": {}}
     for name, r in rows.items():
         m = {"R2L": round(100.0 * r["hits"] / n, 2), "descriptor_ms_median": round(float(np.median(r["ms"])), 2)}
-        if "head_ms" in r:
-            m["head_ms_median"] = round(float(np.median(r["head_ms"])), 2)
+        if name == "joint":
+            m["head_ms_median"] = round(float(np.median(head_ms)), 2)
         if nv:
             m.update({"R2L_verified": round(100.0 * r["v_hits"] / nv, 2),
                       "answered_pct": round(100.0 * r["v_answered"] / nv, 2),

@@ -28,7 +28,7 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -318,7 +318,14 @@ class TrainConfig:
             raise BadInputError("base_channels must be >= 1")
 
 
-def make_batches(samples: PlaceSamples, cfg: TrainConfig, rng: np.random.Generator) -> list[np.ndarray]:
+class BatchShape(Protocol):
+    """What `make_batches` reads of a training config (`TrainConfig`, the joint head's too)."""
+
+    batch_places: int
+    routes_per_batch: int
+
+
+def make_batches(samples: PlaceSamples, cfg: BatchShape, rng: np.random.Generator) -> list[np.ndarray]:
     """One epoch of batches: each draws its places from `routes_per_batch` routes, so places of the
     same route (5 m and more apart, same kind of street) are there as hard negatives."""
     by_route = {r: rng.permutation(np.nonzero(samples.route == r)[0]).tolist() for r in np.unique(samples.route)}
