@@ -77,6 +77,7 @@ def test_joint_head_trains_and_is_compared_with_the_separate_network(tmp_path, s
     """A short training run on a simulated training world's built map (places, features, the
     triplet loss, validation), then `compare` on the held-out drive: both methods answer every
     query, the verifier checks both, and the JSON has what the docs report."""
+    from radar_lidar_loc.evaluation import joint_place_recognition as comparison
     from radar_lidar_loc.training import joint_place_recognition as jpr
 
     res = run_rll("simulate", "--world", "campus", "--seed", "2", "--length-m", "160", "--out", str(tmp_path / "w"))
@@ -85,7 +86,7 @@ def test_joint_head_trains_and_is_compared_with_the_separate_network(tmp_path, s
     assert res.returncode == 0, res.stderr[-2000:]
     world = f"campus:2={tmp_path / 'w' / 'map'}"
     out = tmp_path / "joint.pt"
-    rc = jpr.main(["train", "--world", world, "--val-world", world, "--out", str(out),
+    rc = jpr.main(["--world", world, "--val-world", world, "--out", str(out),
                    "--cache", str(tmp_path / "cache"), "--epochs", "2"])
     assert rc == 0 and out.is_file() and out.with_suffix(".onnx").is_file()
     assert len(list((tmp_path / "cache").glob("*.npz"))) == 1
@@ -93,7 +94,7 @@ def test_joint_head_trains_and_is_compared_with_the_separate_network(tmp_path, s
     assert "tracking_weights_sha256_16" in record and "campus:2=" in record
     query, store = sim_drive
     js = tmp_path / "cmp.json"
-    assert jpr.main(["compare", "--map", str(store), "--query", str(query), "--head", str(out),
+    assert comparison.main(["--map", str(store), "--query", str(query), "--head", str(out),
                      "--verify-every", "40", "--json", str(js)]) == 0
     doc = json.loads(js.read_text())
     assert doc["queries"] > 50 and doc["verified_queries"] >= 2

@@ -1,12 +1,12 @@
-"""One network for both jobs (issue 18, item 5): the joint place-recognition head, trained and
-measured against the separate place-recognition network.
+"""One network for both jobs (issue 18, item 5): the joint place-recognition head's samples and
+training.
 
 The tracking net (`nn.tracking_net`, the shipped weights, frozen) embeds radar BEVs and map
 windows for the matcher. The joint head (`nn.joint_head`) describes places from that same
 embedding, so global localization needs one network: the scan's embedding the verification
 matches with also gives its descriptor, and the map's keyframes are described from the windows
 the matcher fetches (`place_recognition.joint_model`). Since the tracking net is not changed,
-tracking is unchanged by construction; what this module measures is place recognition.
+tracking is unchanged by construction.
 
 Samples (per training world: the simulator's `SampleGenerator` for radar, a map store built by
 `rll build-map` from a drive of that world for the lidar side, as `rll train tracking
@@ -21,16 +21,11 @@ matcher's), both embedded by the tracking net and resampled to rings x sectors
 Loss and batches: the place-recognition trainer's (`training.place_recognition`: the triplet loss
 over the 8 radar/lidar combinations, in-batch hardest negatives, batches from two routes).
 
-Comparison (`compare`): on a map store and a query drive (held-out seeds >= 1000, or the real
-Oxford sample), Recall@1 at 3 m of radar queries against the map's keyframes with the separate
-network (`GlobalLocalizer`, as shipped) and with the joint head (keyframe windows embedded by the
-tracking net), and, every `verify_every`-th query, the verified answer of each (the same
-`HypothesisVerifier` checks the top candidates of either).
+The comparison with the separate network on held-out drives and the real sample is
+`evaluation.joint_place_recognition`.
 
-    python -m radar_lidar_loc.training.joint_place_recognition train --world urban:1=MAP ... \\
+    python -m radar_lidar_loc.training.joint_place_recognition --world urban:1=MAP ... \\
         --val-world urban:900=MAP ... --out HEAD.pt
-    python -m radar_lidar_loc.training.joint_place_recognition compare --map MAP --query SESSION \\
-        --head HEAD.pt [--verify-every 16] [--json OUT]
 """
 
 from __future__ import annotations
@@ -90,7 +85,8 @@ class JointTrainConfig:
     samples: JointSampleConfig = field(default_factory=JointSampleConfig)
 
 
-def _embedder():
+def tracking_embedder():
+    """The shipped tracking net under OpenCV (the joint head's frozen backbone)."""
     from radar_lidar_loc.nn.onnx_net import OnnxNet
     from radar_lidar_loc.nn.specs import DEFAULT_TRACKING_WEIGHTS
     from radar_lidar_loc.tracking.matcher import LearnedEmbedder
@@ -123,7 +119,7 @@ def generate_places(preset: str, seed: int, store_dir: str | Path, cfg: JointSam
     gen = SampleGenerator(preset, seed)
     store = MapStore(store_dir)
     sampler = BuiltMapSampler(gen, store)
-    emb = _embedder()
+    emb = tracking_embedder()
     beta = training_doppler_beta(emb.net.meta)  # the Doppler shift undone as the tracker undoes it
     rng = np.random.default_rng([seed, 5151, world_id])
     kf = store.keyframe_data().poses  # (K, 3) base_link, in drive order
@@ -257,107 +253,6 @@ def train(cfg: JointTrainConfig, train_set: PlaceSamples, val_set: PlaceSamples,
     return best.eval(), history
 
 
-# ----------------------------------------------------------------------------------- comparison
-
-
-def compare(map_dir: Path, query_dir: Path, head_weights: Path, verify_every: int = 16,
-            threshold_m: float = 3.0, progress: bool = True) -> dict:
-    """Recall@1 of the separate network and of the joint head on one map and query drive
-    (module docstring) -> figures per method: R2L, the verified rows, per-query times (ms)."""
-    from scipy.spatial import cKDTree
-    from tqdm import tqdm
-
-    from radar_lidar_loc.datasets.session import Session
-    from radar_lidar_loc.mapping.store import MapStore
-    from radar_lidar_loc.place_recognition.descriptors import estimate_yaw
-    from radar_lidar_loc.place_recognition.joint_model import JointHeadModel
-    from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer, GlobalPose, confidence_test
-    from radar_lidar_loc.tracking.bev import radar_bev
-    from radar_lidar_loc.tracking.localizer import LocalizerConfig, make_verifier
-    from radar_lidar_loc.tracking.map_window import MapWindowConfig, binary_window
-
-    store, session = MapStore(map_dir), Session(query_dir)
-    b2r = session.info.base_to_radar
-    r2b = b2r.inverse()
-    embedder = _embedder()
-    verifier = make_verifier(store, LocalizerConfig(), b2r, embedder) if verify_every else None
-    gl = GlobalLocalizer(store, None, verifier=verifier)
-    if verifier is not None:
-        verifier.prepare(embed=True)  # the precomputed windows, as the global_localizer node sets them up
-    joint = JointHeadModel(head_weights)
-    kd = store.keyframe_data()
-    wc = MapWindowConfig()
-    t0 = time.perf_counter()
-    kf_radar = [Pose2.from_array(p) @ b2r for p in kd.poses]
-    with_image = joint.config.image_channel
-    feats = []
-    for p in tqdm(kf_radar, desc="keyframe windows", file=sys.stderr, disable=not progress):
-        window = binary_window(store, p, IMAGE_PX, RESOLUTION_M, wc.supersample, wc.threshold)
-        feats.append(joint.features(embedder.embed(window, "map"), RESOLUTION_M, window if with_image else None))
-    db_emb, db_desc = joint.describe_features(np.stack(feats))
-    db_s = time.perf_counter() - t0
-    db_xy = kd.poses[:, :2]
-    tree = cKDTree(db_xy)
-    cfg = gl.config
-    rows: dict = {m: {"hits": 0, "ms": [], "v_hits": 0, "v_answered": 0, "v_ms": []} for m in ("separate", "joint")}
-    # The joint answer after the tracking pass (features, head, descriptor, search, the top-k's
-    # yaws): what it adds where the verification embeds the scan anyway.
-    head_ms: list[float] = []
-    n = nv = 0
-    for i, frame in enumerate(tqdm(session.radar_frames(), total=len(session), desc="radar queries", file=sys.stderr,
-                                   disable=not progress)):
-        if frame.gt is None:
-            continue
-        truth = frame.gt @ b2r
-        if tree.query((truth.x, truth.y))[0] > threshold_m:
-            continue
-        n += 1
-        t = time.perf_counter()
-        gp_sep = gl.localize_image(gl.model.radar_image(frame.scan), b2r)
-        rows["separate"]["ms"].append((time.perf_counter() - t) * 1e3)
-        t = time.perf_counter()
-        bev = radar_bev(frame.scan, RESOLUTION_M, IMAGE_PX)
-        q_embedding = embedder.embed(bev, "radar")
-        t_net = time.perf_counter()
-        q_emb, q_desc = joint.describe([q_embedding], RESOLUTION_M, [bev] if with_image else None)
-        dist = np.linalg.norm(db_desc - q_desc[0], axis=1)
-        order = np.argsort(dist)[:cfg.top_k]
-        cands = []
-        for k in order:
-            rel_yaw, _ = estimate_yaw(q_emb[0], db_emb[k])
-            cands.append((int(kd.ids[k]), float(dist[k]), kf_radar[k] @ Pose2(0.0, 0.0, rel_yaw) @ r2b))
-        confident, cov, detail = confidence_test(dist[order], db_xy[order], cfg, cfg.max_ratio)
-        gp_joint = GlobalPose(cands[0][2], cov, float(dist[order[0]]), confident, detail, tuple(cands))
-        done = time.perf_counter()
-        rows["joint"]["ms"].append((done - t) * 1e3)
-        head_ms.append((done - t_net) * 1e3)
-        for name, gp in (("separate", gp_sep), ("joint", gp_joint)):
-            rows[name]["hits"] += int(gp.pose.distance(frame.gt) <= threshold_m)
-        if verifier is not None and i % verify_every == 0:
-            nv += 1
-            for name, gp in (("separate", gp_sep), ("joint", gp_joint)):
-                t = time.perf_counter()
-                ans = gl.verify(frame.scan, gp, b2r)
-                rows[name]["v_ms"].append((time.perf_counter() - t) * 1e3)
-                if ans.confident:
-                    rows[name]["v_answered"] += 1
-                    rows[name]["v_hits"] += int(ans.pose.distance(frame.gt) <= threshold_m)
-    if n == 0:
-        raise BadInputError(f"query drive {query_dir} has no radar scan within {threshold_m} m of a keyframe")
-    out: dict = {"map": str(map_dir), "query": str(query_dir), "head": str(head_weights), "queries": n,
-                 "verified_queries": nv, "keyframes": len(db_xy), "joint_database_s": round(db_s, 2), "methods": {}}
-    for name, r in rows.items():
-        m = {"R2L": round(100.0 * r["hits"] / n, 2), "descriptor_ms_median": round(float(np.median(r["ms"])), 2)}
-        if name == "joint":
-            m["head_ms_median"] = round(float(np.median(head_ms)), 2)
-        if nv:
-            m.update({"R2L_verified": round(100.0 * r["v_hits"] / nv, 2),
-                      "answered_pct": round(100.0 * r["v_answered"] / nv, 2),
-                      "verify_ms_median": round(float(np.median(r["v_ms"])), 1)})
-        out["methods"][name] = m
-    return out
-
-
 # ----------------------------------------------------------------------------------- command line
 
 
@@ -391,23 +286,11 @@ def _train_main(args) -> int:
     return 0
 
 
-def _compare_main(args) -> int:
-    import json
-
-    result = compare(Path(args.map), Path(args.query), Path(args.head), args.verify_every)
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.json:
-        Path(args.json).write_text(text + "\n")
-    return 0
-
-
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m radar_lidar_loc.training.joint_place_recognition",
-                                description="train the joint place-recognition head, or compare it with the "
-                                            "separate network")
-    sub = p.add_subparsers(dest="cmd", required=True)
-    t = sub.add_parser("train")
+    t = argparse.ArgumentParser(prog="python -m radar_lidar_loc.training.joint_place_recognition",
+                                description="train the joint place-recognition head on the tracking net's "
+                                            "embedding (compare it: python -m "
+                                            "radar_lidar_loc.evaluation.joint_place_recognition)")
     t.add_argument("--world", action="append", required=True, help="PRESET:SEED=MAP_DIR of a training world")
     t.add_argument("--val-world", action="append", required=True, help="PRESET:SEED=MAP_DIR of a validation world")
     t.add_argument("--out", required=True)
@@ -418,15 +301,9 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--base-channels", type=int, default=JointHeadConfig.base_channels, help="the head U-Net's width")
     t.add_argument("--levels", type=int, default=JointHeadConfig.levels, help="the head U-Net's resolution levels")
     t.add_argument("--image-channel", action="store_true", help="the embedded image as one more channel")
-    c = sub.add_parser("compare")
-    c.add_argument("--map", required=True)
-    c.add_argument("--query", required=True, help="a query session (held-out seeds >= 1000 or the real sample)")
-    c.add_argument("--head", required=True)
-    c.add_argument("--verify-every", type=int, default=16)
-    c.add_argument("--json", default="")
-    args = p.parse_args(argv)
+    args = t.parse_args(argv)
     try:
-        return _train_main(args) if args.cmd == "train" else _compare_main(args)
+        return _train_main(args)
     except RllError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
