@@ -44,10 +44,10 @@ from radar_lidar_loc.geometry import Pose2
 from radar_lidar_loc.nn.specs import JointHeadConfig
 from radar_lidar_loc.training.place_recognition import (
     PlaceSamples,
+    batch_triplet_loss,
     make_batches,
-    mine_negatives,
-    recall_at_1,
-    triplet_loss_all_combinations,
+    random_yaw_rolls,
+    validation_recalls,
 )
 
 RESOLUTION_M = 0.5     # the tracking matcher's pixel (its default MatcherConfig)
@@ -86,12 +86,12 @@ class JointTrainConfig:
 
 
 def tracking_embedder():
-    """The shipped tracking net under OpenCV (the joint head's frozen backbone)."""
-    from radar_lidar_loc.nn.onnx_net import OnnxNet
-    from radar_lidar_loc.nn.specs import DEFAULT_TRACKING_WEIGHTS
-    from radar_lidar_loc.tracking.matcher import LearnedEmbedder
+    """The shipped tracking net under OpenCV, as the tracker loads it (the joint head's frozen
+    backbone)."""
+    from radar_lidar_loc.tracking.localizer import LocalizerConfig
+    from radar_lidar_loc.tracking.scan_matching import make_embedder
 
-    return LearnedEmbedder(OnnxNet(DEFAULT_TRACKING_WEIGHTS, "tracking"))
+    return make_embedder(LocalizerConfig())
 
 
 def _offset(pose: np.ndarray, forward: float, left: float, dyaw: float) -> np.ndarray:
@@ -190,15 +190,6 @@ def describe(head, features: np.ndarray, batch: int = 256) -> np.ndarray:
     return np.concatenate(out)
 
 
-def validate(head, val: PlaceSamples) -> dict[str, float]:
-    """Recall@1 (3 m) on validation places: database = anchors, queries = positives."""
-    la, lp = describe(head, val.lidar[:, 0]), describe(head, val.lidar[:, 1])
-    ra, rp = describe(head, val.radar[:, 0]), describe(head, val.radar[:, 1])
-    a_xy, p_xy, w = val.poses[:, 0, :2], val.poses[:, 1, :2], val.world
-    return {"R2L": recall_at_1(la, a_xy, rp, p_xy, w, w), "L2L": recall_at_1(la, a_xy, lp, p_xy, w, w),
-            "R2R": recall_at_1(ra, a_xy, rp, p_xy, w, w)}
-
-
 def train(cfg: JointTrainConfig, train_set: PlaceSamples, val_set: PlaceSamples, head_cfg: JointHeadConfig,
           log=print):
     """Train a `JointPlaceHead` of `head_cfg` (its polar grid the samples'); returns (the head of
@@ -211,7 +202,6 @@ def train(cfg: JointTrainConfig, train_set: PlaceSamples, val_set: PlaceSamples,
 
     torch.manual_seed(cfg.seed)
     head = JointPlaceHead(head_cfg)
-    sectors = head.config.sectors
     opt = torch.optim.Adam(head.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
     history: dict = {"epoch_loss": [], "val": [], "epoch_s": []}
@@ -222,26 +212,17 @@ def train(cfg: JointTrainConfig, train_set: PlaceSamples, val_set: PlaceSamples,
         rng = np.random.default_rng([cfg.seed, epoch])
         losses = []
         for idx in make_batches(train_set, cfg, rng):
-            b = len(idx)
             feats = np.stack([train_set.radar[idx], train_set.lidar[idx]], axis=2).astype(np.float32)
-            # A random yaw per image (a circular shift along sectors) as augmentation.
-            shifts = rng.integers(0, sectors, size=feats.shape[:3])
-            for i, j, m in np.ndindex(*feats.shape[:3]):
-                feats[i, j, m] = np.roll(feats[i, j, m], shifts[i, j, m], axis=-1)
+            feats = random_yaw_rolls(feats, rng)
             _, desc = head(torch.from_numpy(feats.reshape(-1, *feats.shape[3:])))
-            desc = desc.reshape(b, 2, 2, -1)
-            anchor, positive = desc[:, 0], desc[:, 1]
-            cands = desc.reshape(b * 2, 2, -1)
-            neg = mine_negatives(anchor, cands, train_set.poses[idx, 0, :2], train_set.world[idx],
-                                 train_set.poses[idx, :, :2].reshape(b * 2, 2), np.repeat(train_set.world[idx], 2),
-                                 cfg.samples.negative_min_m, cfg.hard_negative_fraction, rng)
-            loss, _ = triplet_loss_all_combinations(anchor, positive, cands[neg], cfg.margin)
+            loss, _ = batch_triplet_loss(desc.reshape(len(idx), 2, 2, -1), train_set, idx, cfg.samples.negative_min_m,
+                                         cfg.hard_negative_fraction, cfg.margin, rng)
             opt.zero_grad()
             loss.backward()
             opt.step()
             losses.append(float(loss.detach()))
         sched.step()
-        val = validate(head, val_set)
+        val = validation_recalls(lambda features: describe(head, features), val_set)
         history["epoch_loss"].append(float(np.mean(losses)))
         history["val"].append(val)
         history["epoch_s"].append(time.perf_counter() - t0)

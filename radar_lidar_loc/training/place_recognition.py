@@ -370,21 +370,43 @@ def describe(model, images: np.ndarray, batch: int = 64, device="cpu") -> tuple[
     return np.concatenate(embs), np.concatenate(descs)
 
 
-def validate(model, val: PlaceSamples, device="cpu") -> dict[str, float]:
-    """Recall@1 (3 m) on validation places: database = anchors, queries = positives."""
-    out = {}
-    n = len(val)
-    _, ra = describe(model, val.radar[:, 0], device=device)
-    _, la = describe(model, val.lidar[:, 0], device=device)
-    _, rp = describe(model, val.radar[:, 1], device=device)
-    _, lp = describe(model, val.lidar[:, 1], device=device)
+def validation_recalls(descriptors_of, val: PlaceSamples) -> dict[str, float]:
+    """Recall@1 (3 m) on validation places, database = anchors, queries = positives, of a network
+    whose `descriptors_of(images) -> (N, D)` describes (N, ...) images of `val`."""
+    ra, la = descriptors_of(val.radar[:, 0]), descriptors_of(val.lidar[:, 0])
+    rp, lp = descriptors_of(val.radar[:, 1]), descriptors_of(val.lidar[:, 1])
     a_xy, p_xy = val.poses[:, 0, :2], val.poses[:, 1, :2]
     w = val.world
-    out["R2L"] = recall_at_1(la, a_xy, rp, p_xy, w, w)
-    out["L2L"] = recall_at_1(la, a_xy, lp, p_xy, w, w)
-    out["R2R"] = recall_at_1(ra, a_xy, rp, p_xy, w, w)
-    out["n"] = float(n)
-    return out
+    return {"R2L": recall_at_1(la, a_xy, rp, p_xy, w, w), "L2L": recall_at_1(la, a_xy, lp, p_xy, w, w),
+            "R2R": recall_at_1(ra, a_xy, rp, p_xy, w, w)}
+
+
+def validate(model, val: PlaceSamples, device="cpu") -> dict[str, float]:
+    """Recall@1 (3 m) on validation places (`validation_recalls`) and their number."""
+    return {**validation_recalls(lambda images: describe(model, images, device=device)[1], val), "n": float(len(val))}
+
+
+def random_yaw_rolls(images: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Augmentation: each image of (B, 2 poses, 2 modalities, ..., sectors) shifted circularly along
+    its sectors by a random amount (a yaw), in place; returns `images`."""
+    shifts = rng.integers(0, images.shape[-1], size=images.shape[:3])
+    for i, j, m in np.ndindex(*images.shape[:3]):
+        images[i, j, m] = np.roll(images[i, j, m], shifts[i, j, m], axis=-1)
+    return images
+
+
+def batch_triplet_loss(desc, samples: PlaceSamples, idx: np.ndarray, negative_min_m: float, hard_fraction: float,
+                       margin: float, rng: np.random.Generator):
+    """The batch's loss from its descriptors (B, 2 poses, 2 modalities, D) (torch): negatives mined
+    among the batch's images (a place's own anchor and positive never), then the triplet loss over
+    the 8 combinations -> (loss, per-combination means)."""
+    b = len(idx)
+    anchor, positive = desc[:, 0], desc[:, 1]
+    cands = desc.reshape(b * 2, 2, -1)
+    neg_idx = mine_negatives(anchor, cands, samples.poses[idx, 0, :2], samples.world[idx],
+                             samples.poses[idx, :, :2].reshape(b * 2, 2), np.repeat(samples.world[idx], 2),
+                             negative_min_m, hard_fraction, rng)
+    return triplet_loss_all_combinations(anchor, positive, cands[neg_idx], margin)
 
 
 def train(cfg: TrainConfig, train_set: PlaceSamples, val_set: PlaceSamples | None, progress_factory=None,
@@ -445,24 +467,14 @@ def train(cfg: TrainConfig, train_set: PlaceSamples, val_set: PlaceSamples | Non
         for idx in batches:
             b = len(idx)
             places += b
-            # images: (B, 2 poses, 2 modalities, R, S); a random circular roll per image (a yaw) as augmentation
-            imgs = np.stack([train_set.radar[idx], train_set.lidar[idx]], axis=2)
-            shifts = rng.integers(0, sc.sectors, size=imgs.shape[:3])
-            for i, j, m in np.ndindex(*imgs.shape[:3]):
-                imgs[i, j, m] = np.roll(imgs[i, j, m], shifts[i, j, m], axis=-1)
+            # images: (B, 2 poses, 2 modalities, R, S)
+            imgs = random_yaw_rolls(np.stack([train_set.radar[idx], train_set.lidar[idx]], axis=2), rng)
             x = torch.from_numpy(np.ascontiguousarray(imgs.reshape(-1, sc.rings, sc.sectors), dtype=np.float32))
             opt.zero_grad()
             with rt.autocast():
                 _, desc = net(x.to(rt.device))
-            desc = desc.float().reshape(b, 2, 2, -1)
-            anchor, positive = desc[:, 0], desc[:, 1]
-            cands = desc.reshape(b * 2, 2, -1)
-            cand_xy = train_set.poses[idx, :, :2].reshape(b * 2, 2)
-            cand_world = np.repeat(train_set.world[idx], 2)
-            # A place's own anchor and positive (within 1.5 m) are never valid negatives.
-            neg_idx = mine_negatives(anchor, cands, train_set.poses[idx, 0, :2], train_set.world[idx], cand_xy,
-                                     cand_world, sc.negative_min_m, cfg.hard_negative_fraction, rng)
-            loss, per = triplet_loss_all_combinations(anchor, positive, cands[neg_idx], cfg.margin)
+            loss, per = batch_triplet_loss(desc.float().reshape(b, 2, 2, -1), train_set, idx, sc.negative_min_m,
+                                           cfg.hard_negative_fraction, cfg.margin, rng)
             rt.backward_and_step(loss, opt, scaler)
             both = rt.mean(torch.cat([loss.detach()[None], per.detach()])).numpy()  # the global batch's
             losses.append(float(both[0]))
