@@ -37,9 +37,9 @@ def compare(map_dir: Path, query_dir: Path, head_weights: Path, verify_every: in
 
     from radar_lidar_loc.datasets.session import Session
     from radar_lidar_loc.mapping.store import MapStore
-    from radar_lidar_loc.place_recognition.descriptors import estimate_yaw
+    from radar_lidar_loc.place_recognition.index import DescriptorIndex
     from radar_lidar_loc.place_recognition.joint_model import JointHeadModel
-    from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer, GlobalPose, confidence_test
+    from radar_lidar_loc.place_recognition.localizer import GlobalLocalizer, ranked_answer
     from radar_lidar_loc.tracking.bev import radar_bev
     from radar_lidar_loc.tracking.localizer import LocalizerConfig, make_verifier
     from radar_lidar_loc.tracking.map_window import MapWindowConfig, binary_window
@@ -56,13 +56,16 @@ def compare(map_dir: Path, query_dir: Path, head_weights: Path, verify_every: in
     kd = store.keyframe_data()
     wc = MapWindowConfig()
     t0 = time.perf_counter()
-    kf_radar = [Pose2.from_array(p) @ b2r for p in kd.poses]
+    # The joint head's keyframe images are windows at the keyframes' radar poses, in that frame.
+    kf_radar = np.array([(Pose2.from_array(p) @ b2r).as_array() for p in kd.poses])
     with_image = joint.config.image_channel
     feats = []
-    for p in tqdm(kf_radar, desc="keyframe windows", file=sys.stderr, disable=not progress):
+    for p in tqdm([Pose2.from_array(r) for r in kf_radar], desc="keyframe windows", file=sys.stderr,
+                  disable=not progress):
         window = binary_window(store, p, IMAGE_PX, RESOLUTION_M, wc.supersample, wc.threshold)
         feats.append(joint.features(embedder.embed(window, "map"), RESOLUTION_M, window if with_image else None))
     db_emb, db_desc = joint.describe_features(np.stack(feats))
+    db_index = DescriptorIndex(db_desc)
     db_s = time.perf_counter() - t0
     db_xy = kd.poses[:, :2]
     tree = cKDTree(db_xy)
@@ -88,14 +91,8 @@ def compare(map_dir: Path, query_dir: Path, head_weights: Path, verify_every: in
         q_embedding = embedder.embed(bev, "radar")
         t_net = time.perf_counter()
         q_emb, q_desc = joint.describe([q_embedding], RESOLUTION_M, [bev] if with_image else None)
-        dist = np.linalg.norm(db_desc - q_desc[0], axis=1)
-        order = np.argsort(dist)[:cfg.top_k]
-        cands = []
-        for k in order:
-            rel_yaw, _ = estimate_yaw(q_emb[0], db_emb[k])
-            cands.append((int(kd.ids[k]), float(dist[k]), kf_radar[k] @ Pose2(0.0, 0.0, rel_yaw) @ r2b))
-        confident, cov, detail = confidence_test(dist[order], db_xy[order], cfg, cfg.max_ratio)
-        gp_joint = GlobalPose(cands[0][2], cov, float(dist[order[0]]), confident, detail, tuple(cands))
+        idx, dist = db_index.search(q_desc[0], cfg.top_k)
+        gp_joint = ranked_answer(q_emb[0], idx, dist, kd.ids, kf_radar, kd.poses, db_emb, r2b, cfg, t)
         done = time.perf_counter()
         rows["joint"]["ms"].append((done - t) * 1e3)
         head_ms.append((done - t_net) * 1e3)

@@ -294,16 +294,28 @@ class GlobalLocalizer:
         if float(np.ptp(image)) == 0.0:
             raise BadInputError("radar scan is blank (all bins equal): nothing to recognize")
         emb, desc = self.model.describe(image)
-        cfg = self.config
-        idx, dist = self.index.search(desc[0], cfg.top_k)
-        radar_to_base = base_to_radar.inverse()
-        cands = []
-        for i, d in zip(idx, dist, strict=True):
-            rel_yaw, _ = estimate_yaw(emb[0], self.embeddings[i])
-            kf = Pose2.from_array(self.poses[i])
-            # The keyframe image is in its base_link frame; the query's radar sits rel_yaw from it.
-            cands.append((int(self.ids[i]), float(d), kf @ Pose2(0.0, 0.0, rel_yaw) @ radar_to_base))
-        confident, cov, detail = confidence_test(dist, self.poses[idx, :2], cfg, cfg.max_ratio)
-        reason = (f"matched keyframe {cands[0][0]} ({detail})" if confident else "no confident match: " + detail)
-        return GlobalPose(cands[0][2], cov, float(dist[0]), confident, reason, tuple(cands),
-                          (time.perf_counter() - t0) * 1e3)
+        idx, dist = self.index.search(desc[0], self.config.top_k)
+        # The keyframe images are in their base_link frames.
+        return ranked_answer(emb[0], idx, dist, self.ids, self.poses, self.poses, self.embeddings,
+                             base_to_radar.inverse(), self.config, t0)
+
+
+def ranked_answer(query_embedding: np.ndarray, idx: np.ndarray, dist: np.ndarray, ids: np.ndarray,
+                  image_frames: np.ndarray, positions: np.ndarray, embeddings: np.ndarray, radar_to_base: Pose2,
+                  cfg: GlobalLocalizerConfig, t0: float) -> GlobalPose:
+    """The answer from a descriptor ranking (`idx`, `dist`: the top-k keyframes, best first).
+
+    Each candidate's pose is its keyframe image's frame (`image_frames` (K, 3), map frame) turned
+    by the yaw between the query's ring x sector embedding and the keyframe's (`embeddings`
+    (K, R, S)), carried to base_link by `radar_to_base`. The confidence test runs on the keyframes'
+    `positions` (K, >= 2; m). `t0`: `time.perf_counter()` when the query began."""
+    cands = []
+    for i, d in zip(idx, dist, strict=True):
+        rel_yaw, _ = estimate_yaw(query_embedding, embeddings[i])
+        # The query's radar sits rel_yaw from the keyframe image's frame.
+        frame = Pose2.from_array(image_frames[i])
+        cands.append((int(ids[i]), float(d), frame @ Pose2(0.0, 0.0, rel_yaw) @ radar_to_base))
+    confident, cov, detail = confidence_test(dist, positions[idx, :2], cfg, cfg.max_ratio)
+    reason = (f"matched keyframe {cands[0][0]} ({detail})" if confident else "no confident match: " + detail)
+    return GlobalPose(cands[0][2], cov, float(dist[0]), confident, reason, tuple(cands),
+                      (time.perf_counter() - t0) * 1e3)
