@@ -91,8 +91,8 @@ def register(bench, timeit) -> None:
         with_gt = (f for _, f in zip(range(SCANS), session.radar_frames(), strict=False) if f.gt is not None)
         queries = [f for k, f in enumerate(with_gt) if k % step == 0][:QUERIES]
         ms, verified, right = [], 0, 0
-        for f in queries:
-            gp = gl.localize(f.scan, ext)
+        answers = [gl.localize(f.scan, ext) for f in queries]  # the descriptor's, for both verifiers below
+        for f, gp in zip(queries, answers, strict=True):
             t0 = time.perf_counter()
             v = verifier.verify(f.scan, gp)
             ms.append((time.perf_counter() - t0) * 1e3)
@@ -104,11 +104,12 @@ def register(bench, timeit) -> None:
         if any(f.name == "precomputed_px" for f in dataclasses.fields(cfg.verification)):
             # The tracker fed by map_server verifies on `/map/local`, which has no keyframes: every
             # place's window is fetched and embedded (the precomputed windows need the map store).
+            # Measured here on the map store with them turned off: the same fetch-and-embed path,
+            # the window read from the store instead of from the `/map/local` grid.
             fetched = make_verifier(store, dataclasses.replace(
                 cfg, verification=dataclasses.replace(cfg.verification, precomputed_px=0)), ext)
             ms, verified = [], 0
-            for f in queries:
-                gp = gl.localize(f.scan, ext)
+            for f, gp in zip(queries, answers, strict=True):
                 t0 = time.perf_counter()
                 verified += int(fetched.verify(f.scan, gp).accepted)
                 ms.append((time.perf_counter() - t0) * 1e3)
